@@ -4,7 +4,7 @@ Used by :class:`exohil.runtime.hil_session.HILSession` with ``evaluator="simulat
 result carries ``"evaluator": "simulator"``). One :class:`SimulatorEvaluator` owns **one
 continuous simulation** of the wearer walking on the treadmill (``exohil.sim.make_backend``:
 plant + SEAs + wearer, sensor noise on) under the variable impedance controller in
-``optimised`` mode (``exohil.sim.session._controller_for``, i.e. the simulator's own
+``optimised`` mode (``exohil.sim.session.controller_for``, i.e. the simulator's own
 construction: exo-links model for the observer, knees actuated, ``ControllerParams.simulator()``
 gains). The wearer's state is continuous across evaluations: a new profile is not a new
 simulation, it is swapped into the running reference at the next phase wrap of the
@@ -215,7 +215,7 @@ class SimulatorEvaluator:
         self.ref = SwitchingCycleReference(
             self._base_cycle, self.wearer.stride_time_s, follow_heel_strikes=True,
             heel_strike_delay_s=_session.HEEL_STRIKE_DETECTION_DELAY_S)
-        self.ctrl = _session._controller_for(
+        self.ctrl = _session.controller_for(
             "optimised", plant, plant.dyn if hasattr(plant, "dyn") else plant.dynamics,
             wearer_dyn, plant.sea, plant.actuated, dataset=dataset, task="walking", dt=dt,
             period_s=self.wearer.stride_time_s, reference=self.ref)

@@ -617,7 +617,7 @@ def run_closed_loop(dataset, wearer, task: str, *, mode: str = "transparent",
         params = ControllerParams.simulator(
             motor_damping=float(getattr(sea, "damping_nms_per_rad", 0.0)),
             **dict(controller_overrides or {}))
-        inner = _session._controller_for(
+        inner = _session.controller_for(
             mode, plant, dyn, wearer_dyn, sea, ("knee_l", "knee_r"), dataset=dataset,
             task=task, dt=dt, period_s=period, reference=cyc, control_params=params,
             follow_heel_strikes=is_rhythmic(task))

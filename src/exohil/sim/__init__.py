@@ -17,11 +17,12 @@ from exohil.sim._plant import Plant, PlantState
 from exohil.sim._wearer import VirtualWearer, WearerImpedance, WearerTrajectory
 from exohil.sim.baseline_control import JointPD, TransparentController, ZeroTorque
 from exohil.sim.sensors import SensorModel, SensorParams
-from exohil.sim.session import MODES, SimulationLog, make_backend, read_mcap, simulate
+from exohil.sim.session import (MODES, SimulationLog, controller_for, make_backend, read_mcap,
+                                simulate)
 
 __all__ = [
     "Plant", "PlantState", "VirtualWearer", "WearerImpedance", "WearerTrajectory",
     "SimBackend", "SensorModel", "SensorParams", "TransparentController", "JointPD",
     "ZeroTorque", "simulate", "SimulationLog", "MODES", "conflicts", "sensors",
-    "make_backend", "read_mcap",
+    "make_backend", "read_mcap", "controller_for",
 ]

@@ -306,11 +306,32 @@ def wearer_cycle(dataset, wearer_id: str, task: str, joints=JOINTS,
     return _mean_cycle(dataset.select(wearer=wearer_id, task=task), task, joints, n_points)
 
 
-def _controller_for(mode, plant, dyn, wearer_dyn, sea, actuated, *, dataset=None, task=None,
-                    dt=1e-3, period_s=1.0, reference=None, wearer_id=None,
-                    control_params=None, control_model="exo",
-                    heel_strike_delay_s=HEEL_STRIKE_DETECTION_DELAY_S,
-                    follow_heel_strikes=True):
+def controller_for(mode, plant, dyn, wearer_dyn, sea, actuated, *, dataset=None, task=None,
+                   dt=1e-3, period_s=1.0, reference=None, wearer_id=None,
+                   control_params=None, control_model="exo",
+                   heel_strike_delay_s=HEEL_STRIKE_DETECTION_DELAY_S,
+                   follow_heel_strikes=True):
+    """The controller the simulator builds for one of its own sessions in ``mode``.
+
+    The single place where :func:`simulate` (and every consumer that must build the same
+    controller: the HIL simulator evaluator, the report's evaluation) constructs a controller.
+
+    - ``"transparent"``: :class:`TransparentController` (gravity + inverse-dynamics
+      compensation of the exo links; 50 Hz acceleration cutoff with knees only, else 15 Hz);
+    - ``"motors_off"``: :class:`ZeroTorque`;
+    - any other mode of :data:`MODES`: ``exohil.control.build_controller(mode, ...)`` with the
+      exo links' model for the observer (``control_model="exo"``; ``"full"`` = ``dyn``) and
+      ``ControllerParams.simulator()`` gains (motor damping of ``sea`` compensated) unless
+      ``control_params`` is given.
+
+    Parameters: ``plant`` (gives ``joints``), ``dyn`` / ``wearer_dyn`` (the full and the
+    wearer's own dynamics; their difference is the exo links' model), ``sea``, ``actuated``
+    (joint names). ``reference`` is the desired trajectory; when None and ``dataset`` is given
+    it is the normative cycle (``normative`` / ``fixed_impedance``) or the wearer's own mean
+    cycle (``optimised``, needs ``wearer_id``) of ``task``, shape (n_points, len(joints)),
+    rad. ``dt`` and ``period_s`` in s. Raises :class:`ParameterError` when the mode needs
+    ``exohil.control`` and it is absent, or the analytic model for ``control_model="exo"``.
+    """
     if mode == "transparent":
         # knees only: a faster acceleration estimate for the B qdd compensation (measured,
         # see exohil.sim.baseline_control); with actuated hips the default 15 Hz is better
@@ -350,6 +371,9 @@ def _controller_for(mode, plant, dyn, wearer_dyn, sea, actuated, *, dataset=None
                             params=control_params,
                             heel_strike_delay_s=heel_strike_delay_s,
                             follow_heel_strikes=follow_heel_strikes)
+
+
+_controller_for = controller_for  # the former private name (kept as an alias)
 
 
 def simulate(dataset, wearer, task: str, mode: str = "transparent", *, conflict=None,
@@ -491,7 +515,7 @@ def simulate(dataset, wearer, task: str, mode: str = "transparent", *, conflict=
     drive = plant.k_h * q_h + plant.d_h * qd_h + tau_x
     plant.set_drive(drive[0], q_h[0], qd_h[0], stance[0], heel[0])
     if exo:
-        ctrl = controller if controller is not None else _controller_for(
+        ctrl = controller if controller is not None else controller_for(
             mode, plant, dyn, wearer_dyn, sea, plant.actuated, dataset=dataset, task=task,
             dt=dt, period_s=vw.period_s_, reference=reference, wearer_id=vw.wearer_id,
             control_params=control_params, control_model=control_model,
