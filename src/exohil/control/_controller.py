@@ -78,7 +78,8 @@ class ImpedanceController(Controller):
     a filtered derivative (time constant ``deriv_T_s``; dropped when ``qdd_r_rate_term`` is
     False), ``1/w`` uses the floored ``w``; ``C_d, K_d, K_z, K_v, B`` diagonal. Options:
     ``+ D theta_dot`` (``motor_damping``) and ``u_f`` relative to ``c d/dt(u_s)/K``
-    (``uf_rate_ff``), see :class:`ControllerParams`.
+    (``uf_rate_ff``) or on its high-passed rate (``uf_highpass_rad_s``), see
+    :class:`ControllerParams`.
 
     Transparent mode (zero impedance; not an equation of the paper, which only names it):
 
@@ -192,6 +193,9 @@ class ImpedanceController(Controller):
         self._u_last = np.zeros(n)
         self._u_off = np.zeros(n)
         self._t1 = np.zeros(n)
+        self._dd_lp = np.zeros(n)   # low-passed deflection rate (uf_highpass_rad_s)
+        self._hp_dt = -1.0
+        self._hp_a = 0.0
         self._t2 = np.zeros(n)
         self._defl = np.zeros(n)
         self._b1 = np.zeros(n, dtype=bool)
@@ -298,6 +302,7 @@ class ImpedanceController(Controller):
         self.dm.reset(np.zeros(self.n))
         self.du.reset(np.zeros(self.n))
         self._du_started = False
+        self._dd_lp[:] = 0.0
         if self.reference is not None:
             self.reference.reset(frame)
         self.w = (self.params.fixed_w if self._req_mode == _FIXED
@@ -481,6 +486,16 @@ class ImpedanceController(Controller):
             r = self.du.step(t2, dt)
             np.multiply(r, p.uf_rate_ff, out=t1)
             np.subtract(dd, t1, out=t1)
+            t1 *= self.Kv
+        elif p.uf_highpass_rad_s > 0:
+            # eq. uf on the high-passed deflection rate (departure): dd - LP(dd)
+            if dt != self._hp_dt:
+                self._hp_dt = dt
+                self._hp_a = 1.0 - math.exp(-dt * p.uf_highpass_rad_s)
+            np.subtract(dd, self._dd_lp, out=t1)
+            t1 *= self._hp_a
+            self._dd_lp += t1
+            np.subtract(dd, self._dd_lp, out=t1)
             t1 *= self.Kv
         else:
             np.multiply(self.Kv, dd, out=t1)

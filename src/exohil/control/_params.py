@@ -273,6 +273,13 @@ class ControllerParams:
         the slow manifold is ``d/dt(tau_spring)/K``, not 0: with K_v = 11 and the spring
         torque changing at 100-300 N*m/s in walking it subtracts 2-5 N*m from the torque the
         slow controller asks for. Measured on the simulator: no gain (docs/control.md).
+    uf_highpass_rad_s : float
+        eq. uf on the high-passed deflection rate, ``-K_v (theta_dot - q_dot - LP(theta_dot -
+        q_dot))`` with a first-order low-pass of corner ``uf_highpass_rad_s`` (0 = the
+        paper's form, the default). Same reason as ``uf_rate_ff`` (the paper's term damps
+        the slow manifold's deflection rate too) without differentiating ``u_s``; the SEA
+        mode (~110 rad/s) keeps most of its damping for corners <= 25 rad/s (40 rad/s
+        oscillated). Measured on the simulator in docs/control.md.
     qdd_r_rate_term : bool
         Keep the ``d/dt [tau_hat / (w C_d)]`` term of ``qdd_r`` (True, the paper's
         eq. vectorz differentiated). False drops it (departure used by
@@ -316,6 +323,7 @@ class ControllerParams:
     latency_s: float = 0.0
     qdd_r_rate_term: bool = True
     motor_damping: float = 0.0
+    uf_highpass_rad_s: float = 0.0
     safety: SafetyParams = field(default_factory=SafetyParams)
 
     def __post_init__(self):
@@ -325,7 +333,7 @@ class ControllerParams:
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"ControllerParams.{name} must be finite and > 0, got {v}")
         for name in ("k_g", "phi_z", "w_tau_s", "transparent_gain", "transparent_accel_ff",
-                     "switch_s", "motor_damping", "uf_rate_ff"):
+                     "switch_s", "motor_damping", "uf_rate_ff", "uf_highpass_rad_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"ControllerParams.{name} must be finite and >= 0, "

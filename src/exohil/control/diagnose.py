@@ -1,0 +1,225 @@
+"""Diagnosis of the impedance-model residual on the simulator (docs/control.md, "Why the
+residual stays above 20 %").
+
+:func:`residual_diagnosis` runs one closed loop (:func:`exohil.sim.simulate`, normative
+walking by default) and splits the issue-5 residual, computed with the true state,
+
+.. math::
+    r = w C_d(\\dot q - \\dot q_d) + w K_d(q - q_d) - \\hat\\tau_e
+      = \\underbrace{w C_d z}_{\\text{controller's own } z}
+      + \\underbrace{w C_d(\\dot q - \\hat{\\dot q})}_{\\text{velocity estimate}}
+      + \\underbrace{w K_d(q - \\hat q)}_{\\text{angle estimate}}
+
+(an identity, since the controller's ``z = qd_hat - qd_r`` with ``qd_r = qd_d - C_d^{-1} K_d
+(q_hat - q_d) + tau_hat / (w C_d)``; checked by the tests), and reports every term's RMS and
+its RMS per frequency band (Welch PSD, 4096-sample Hann segments), as a percentage of
+RMS(tau_e), next to the observer error ``tau_hat - tau_e``, the spring-torque tracking error
+``tau_s - (u_s - B qdd)`` (``u_s`` recovered from the command: ``u + K_v (theta_dot - q_dot)
+- D theta_dot``), and the actuator's clipping (the plant's torque-speed envelope).
+
+A second view (reported next to the issue's metric, never instead of it): the same residual
+on the ticks farther than ``pad_s`` from any tick whose command the actuator did not deliver
+(``|u_cmd - u_applied| > 1e-6`` or at the controller's own torque limit).
+
+The controller's internals are read through ``simulate``'s ``score_fn`` hook (called before
+every control step, so the record of tick k is the state the controller left at tick k-1);
+nothing in the control loop changes. Run it as ``python -m exohil.control.diagnose``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+BAND_EDGES_HZ = (0.0, 2.0, 5.0, 10.0, 14.0, 22.0, 35.0, 60.0, 500.0)
+
+
+def _rms(x) -> float:
+    x = np.asarray(x, dtype=float)
+    return float(math.sqrt(np.mean(x * x))) if x.size else math.nan
+
+
+def band_rms(x: np.ndarray, fs: float = 1000.0, edges=BAND_EDGES_HZ,
+             nperseg: int = 4096) -> np.ndarray:
+    """RMS of ``x`` (T, m) per frequency band (pooled over columns), shape (len(edges) - 1,).
+
+    One-sided Welch PSD (Hann, ``nperseg`` samples, mean removed per segment); the band RMS is
+    ``sqrt(mean over columns of sum(PSD) df)``, so the bands' squares add up to the variance
+    (up to the window's leakage and the segments' mean removal).
+    """
+    from scipy import signal
+    x = np.asarray(x, dtype=float)
+    x = x.reshape(x.shape[0], -1)
+    f, P = signal.welch(x, fs=fs, nperseg=min(nperseg, x.shape[0]), axis=0)
+    df = f[1] - f[0]
+    out = np.empty(len(edges) - 1)
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        k = (f >= a) & (f < b)
+        out[i] = math.sqrt(float(np.mean(np.sum(P[k], axis=0))) * df)
+    return out
+
+
+class _Probe:
+    """``score_fn`` for :func:`exohil.sim.simulate` that records the controller's state."""
+
+    def __init__(self):
+        self.rows = []
+        self.ctrl = None
+
+    def __call__(self, controller, frame, t_s):
+        self.ctrl = controller
+        c = controller
+        self.rows.append(np.concatenate([c._vl, c._ql, c.z, c._defl_rate, c._u_last]))
+        return None
+
+    def arrays(self, n_steps: int, n: int):
+        """(vh, qh, z, deflection rate, command), each (n_steps, n), aligned with the log
+        (the row recorded before tick k + 1 is the state after tick k)."""
+        R = np.array(self.rows[1:] + [self._final()])
+        R = R[:n_steps]
+        return tuple(R[:, i * n:(i + 1) * n] for i in range(5))
+
+    def _final(self):
+        c = self.ctrl
+        return np.concatenate([c._vl, c._ql, c.z, c._defl_rate, c._u_last])
+
+
+def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
+                       seconds: float = 30.0, seed: int = 0,
+                       heel_strike_delay_s: float | None = None, params=None, sea=None,
+                       sensor_params=None, skip_s: float = 2.0, pad_s: float = 0.1) -> dict:
+    """One closed-loop run and the frequency decomposition of its residual (see module doc).
+
+    Parameters
+    ----------
+    dataset : Dataset, optional
+        Default: the documented 1-wearer cohort (:func:`exohil.control._simstudy.default_cohort`).
+    heel_strike_delay_s : float or None
+        Passed to :func:`exohil.sim.simulate` (None = its default, 30 ms).
+    params, sea, sensor_params
+        ``ControllerParams`` (default ``ControllerParams.simulator`` with the SEA's damping),
+        ``SEAParams`` and ``SensorParams`` of the run.
+    pad_s : float
+        Half-width of the window excluded around a clipped tick in the second view.
+
+    Returns
+    -------
+    dict with ``metrics`` (the issue's numbers from ``simulate``), ``band_edges_hz``,
+    ``terms`` (name -> {"total_pct", "bands_pct"}), ``clipped_tick_fraction``,
+    ``clip_rms_pct`` (RMS of the undelivered command), ``unsaturated_view`` ({"residual_pct",
+    "excluded_fraction"}), ``identity_error_nm`` (max deviation of the decomposition).
+    """
+    from exohil.control._params import ControllerParams
+    from exohil.control._simstudy import default_cohort
+    from exohil.dynamics import SEAParams
+    from exohil.sim import simulate
+    ds = default_cohort() if dataset is None else dataset
+    sea = SEAParams() if sea is None else sea
+    if params is None:
+        params = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad)
+    kw = {} if heel_strike_delay_s is None else {"heel_strike_delay_s": heel_strike_delay_s}
+    probe = _Probe()
+    log = simulate(ds, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
+                   control_params=params, sensor_params=sensor_params, score_fn=probe, **kw)
+    ctrl = probe.ctrl
+    n = len(log.joints)
+    vh, qh, z, dd, u_cmd = probe.arrays(log.t.shape[0], n)
+    act = [log.joints.index(j) for j in log.meta["actuated"]]
+    keep = log.t >= log.t[0] + skip_s
+    w = log.w[:, None]
+    Cd, Kd = ctrl.Cd, ctrl.Kd
+    tau_e = log.tau_int
+    D = ctrl.params.motor_damping
+    u_s = u_cmd + ctrl.Kv * dd - D * (vh + dd)
+    qdd = np.gradient(log.qd, log.t, axis=0)
+    terms = {
+        "residual": w * Cd * (log.qd - log.qd_d) + w * Kd * (log.q - log.q_d) - log.tau_hat,
+        "wCd_z_own": w * Cd * z,
+        "wCd_velocity_error": w * Cd * (log.qd - vh),
+        "wKd_angle_error": w * Kd * (log.q - qh),
+        "observer_error": log.tau_hat - tau_e,
+        "spring_torque_tracking_error": log.tau_spring - (u_s - ctrl.Bv * qdd),
+        "u_s": u_s,
+        "tau_e": tau_e,
+    }
+    den = _rms(tau_e[keep][:, act])
+    out_terms = {}
+    for name, x in terms.items():
+        xa = x[keep][:, act]
+        out_terms[name] = {"total_pct": 100.0 * _rms(xa) / den,
+                           "bands_pct": [100.0 * b / den for b in band_rms(xa)]}
+    ident = terms["residual"] - terms["wCd_z_own"] - terms["wCd_velocity_error"] \
+        - terms["wKd_angle_error"]
+    undelivered = (u_cmd - log.u)[:, act]
+    umax = ctrl.umax[act]
+    clip = np.any(np.abs(undelivered) > 1e-6, axis=1) | np.any(
+        np.abs(u_cmd[:, act]) >= umax - 1e-9, axis=1)
+    half = int(round(pad_s / float(log.meta["dt_s"])))
+    near = np.convolve(clip.astype(float), np.ones(2 * half + 1), mode="same") > 0.5
+    k2 = keep & ~near
+    res_unsat = terms["residual"][k2][:, act]
+    return {
+        "metrics": {k: log.metrics[k] for k in ("impedance_residual_ratio", "dob_error_ratio",
+                                                 "w_min", "nan_commands", "saturated_ticks",
+                                                 "faults")},
+        "tau_e_rms_nm": den,
+        "band_edges_hz": list(BAND_EDGES_HZ),
+        "terms": out_terms,
+        "clipped_tick_fraction": float(np.mean(clip[keep])),
+        "clip_rms_pct": 100.0 * _rms(undelivered[keep]) / den,
+        "unsaturated_view": {
+            "residual_pct": 100.0 * _rms(res_unsat) / den if res_unsat.size else math.nan,
+            "excluded_fraction": float(np.mean(near[keep]))},
+        "identity_error_nm": float(np.max(np.abs(ident[keep][:, act]))),
+    }
+
+
+def format_diagnosis(d: dict) -> str:
+    """A fixed-width table of :func:`residual_diagnosis`'s result."""
+    e = d["band_edges_hz"]
+    head = " ".join(f"{a:g}-{b:g}".rjust(7) for a, b in zip(e[:-1], e[1:], strict=True))
+    lines = [f"RMS(tau_e) = {d['tau_e_rms_nm']:.2f} N*m; % of it, total and per band (Hz):",
+             f"{'term':30s} {'total':>7s} {head}"]
+    for name, t in d["terms"].items():
+        lines.append(f"{name:30s} {t['total_pct']:7.1f} "
+                     + " ".join(f"{b:7.1f}" for b in t["bands_pct"]))
+    u = d["unsaturated_view"]
+    lines.append(f"clipped ticks {100 * d['clipped_tick_fraction']:.1f} %, undelivered command "
+                 f"RMS {d['clip_rms_pct']:.1f} %; residual away from clipping "
+                 f"{u['residual_pct']:.1f} % (excluding {100 * u['excluded_fraction']:.0f} % "
+                 "of the ticks)")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m exohil.control.diagnose",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--heel-strike-delay", type=float, default=None,
+                    help="s; default: the simulator's (30 ms)")
+    ap.add_argument("--B", type=float, default=None, help="rotor inertia, kg*m^2")
+    ap.add_argument("--uf-highpass", type=float, default=0.0,
+                    help="ControllerParams.uf_highpass_rad_s")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    from exohil.control._params import ControllerParams
+    from exohil.dynamics import SEAParams
+    sea = SEAParams() if a.B is None else SEAParams(inertia_kgm2=a.B)
+    p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad,
+                                   uf_highpass_rad_s=a.uf_highpass)
+    d = residual_diagnosis(seconds=a.seconds, seed=a.seed, heel_strike_delay_s=a.heel_strike_delay,
+                           params=p, sea=sea)
+    if a.json:
+        print(json.dumps(d))
+    else:
+        print(json.dumps(d["metrics"]))
+        print(format_diagnosis(d))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

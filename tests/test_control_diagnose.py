@@ -1,0 +1,117 @@
+"""exohil.control.diagnose (the residual's decomposition on the simulator) and the
+high-passed form of eq. uf (ControllerParams.uf_highpass_rad_s)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from exohil.control import ConstantReference, ControllerParams, build_controller
+from exohil.control.diagnose import band_rms, format_diagnosis, main, residual_diagnosis
+from exohil.errors import ParameterError
+from exohil.runtime.interfaces import SensorFrame
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def cohort():
+    from exohil.data.cohort import generate_cohort
+    return generate_cohort(1, 11, trials_per_task=2, cycles_per_trial=5)
+
+
+@pytest.fixture(scope="module")
+def diagnosis(cohort):
+    return residual_diagnosis(cohort, seconds=4.5, heel_strike_delay_s=0.0)
+
+
+def test_decomposition_is_an_identity_and_matches_the_metric(diagnosis):
+    """The probe's records are aligned with the log: the three terms add up to the residual
+    to rounding, and the residual / observer totals equal simulate()'s closed_loop_metrics
+    (an independent computation from the session's own log)."""
+    d = diagnosis
+    assert d["identity_error_nm"] < 1e-9
+    m = d["metrics"]
+    assert d["terms"]["residual"]["total_pct"] == pytest.approx(
+        100 * m["impedance_residual_ratio"], rel=1e-9)
+    assert d["terms"]["observer_error"]["total_pct"] == pytest.approx(
+        100 * m["dob_error_ratio"], rel=1e-9)
+    assert d["terms"]["tau_e"]["total_pct"] == pytest.approx(100.0)
+    assert 0.0 <= d["clipped_tick_fraction"] <= 1.0
+    assert 0.0 <= d["unsaturated_view"]["excluded_fraction"] <= 1.0
+    # the spring torque follows u_s - B qdd to well within u_s's own size
+    assert d["terms"]["spring_torque_tracking_error"]["total_pct"] < \
+        0.8 * d["terms"]["u_s"]["total_pct"]
+    txt = format_diagnosis(d)
+    assert "residual" in txt and "clipped ticks" in txt
+
+
+def test_band_rms_parseval():
+    """Bands of a sum of two sines hold their amplitudes / sqrt(2); the squares of all
+    bands add up to the variance of white noise."""
+    t = np.arange(20000) * 1e-3
+    x = 2.0 * np.sin(2 * np.pi * 1.0 * t) + 0.5 * np.sin(2 * np.pi * 17.0 * t)
+    b = band_rms(x[:, None])
+    assert b[0] == pytest.approx(2.0 / np.sqrt(2), rel=0.03)     # 0-2 Hz
+    assert b[4] == pytest.approx(0.5 / np.sqrt(2), rel=0.03)     # 14-22 Hz
+    assert b[2] < 0.05 * b[0]
+    noise = np.random.default_rng(0).normal(0.0, 1.5, size=(20000, 2))
+    assert np.sqrt(np.sum(band_rms(noise) ** 2)) == pytest.approx(1.5, rel=0.03)
+
+
+def test_module_entry_point_json(capsys, monkeypatch, cohort):
+    import exohil.control._simstudy as ss
+    monkeypatch.setattr(ss, "default_cohort", lambda: cohort)
+    assert main(["--seconds", "3", "--heel-strike-delay", "0", "--json"]) == 0
+    import json
+    d = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(d) >= {"metrics", "terms", "band_edges_hz", "unsaturated_view"}
+
+
+# ------------------------------------------------------------ eq. uf, high-passed form
+def _commands(params, n_ticks=600):
+    """Commands of a 2-joint controller (testbed leg) on a synthetic frame sequence with a
+    moving knee and a ramping spring deflection."""
+    from exohil.control._testbed import TwoLinkLeg
+    q0 = np.array([0.2, 0.4])
+    ctl = build_controller("normative", TwoLinkLeg(), None, params=params,
+                           reference=ConstantReference(q0))
+    frame = SensorFrame.zeros(2)
+    frame.q[:] = q0
+    frame.theta[:] = q0
+    ctl.reset(frame)
+    out = np.zeros(2)
+    U = np.zeros((n_ticks, 2))
+    for k in range(n_ticks):
+        t = (k + 1) * 1e-3
+        frame.t_s = t
+        frame.q[:] = q0 + 0.1 * np.sin(2 * np.pi * 1.5 * t) * np.array([0.5, 1.0])
+        defl = 2e-3 * np.sin(2 * np.pi * 3.0 * t) + 1e-3 * t
+        frame.theta[:] = frame.q + defl
+        frame.tau_spring[:] = 635.0 * defl
+        ctl.step(frame, 1e-3, out)
+        U[k] = out
+    return U
+
+
+def test_uf_highpass_limits_are_the_paper_form_and_no_damping():
+    """Corner -> 0: the low-pass never moves, eq. uf as in the paper; corner -> inf: the
+    low-pass follows the rate exactly, u_f = 0, i.e. the same commands as K_v = 0."""
+    base = ControllerParams(K_v=8.0)
+    plain = _commands(base)
+    tiny = _commands(dataclasses.replace(base, uf_highpass_rad_s=1e-12))
+    np.testing.assert_allclose(tiny, plain, rtol=0, atol=1e-9)
+    huge = _commands(dataclasses.replace(base, uf_highpass_rad_s=1e12))
+    no_damping = _commands(dataclasses.replace(base, K_v=0.0))
+    np.testing.assert_allclose(huge, no_damping, rtol=0, atol=1e-9)
+    mid = _commands(dataclasses.replace(base, uf_highpass_rad_s=20.0))
+    assert np.max(np.abs(mid - plain)) > 1e-3        # the option does something
+    assert np.all(np.isfinite(mid))
+
+
+def test_uf_highpass_rejects_negative():
+    with pytest.raises(ParameterError):
+        ControllerParams(uf_highpass_rad_s=-1.0)
