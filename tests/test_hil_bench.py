@@ -77,3 +77,36 @@ def test_surrogate_tracking_optimum_is_lazy_with_a_lag():
     q, _ = ev.response(lazy[None], None)
     q0, _ = ev.response(q_h[None], None)
     assert np.mean((lazy[:-1] - q[0]) ** 2) < np.mean((q_h[:-1] - q0[0]) ** 2)
+
+
+@pytest.mark.slow
+def test_ray_backend_gives_the_same_runs_as_local():
+    # a run's numbers depend only on its item (seeds, wearer), never on the worker: Ray and
+    # local processes must return identical observations, deployed costs and settings
+    pytest.importorskip("ray")
+    from exohil.learning._bo_bench import run_hil_benchmark
+
+    kw = {"methods": ("exohil", "random"), "n_wearers": 1, "seeds": (1,), "minutes": 0.5,
+          "n_jobs": 1}
+    s_local, r_local = run_hil_benchmark(backend="local", **kw)
+    s_ray, r_ray = run_hil_benchmark(backend="ray", **kw)
+    assert s_ray["backend"] == "ray" and s_local["backend"] == "local"
+    assert len(r_ray) == len(r_local) == 2
+    for a, b in zip(r_local, r_ray, strict=True):
+        assert a["method"] == b["method"] and a["seed"] == b["seed"]
+        assert a["observed"] == b["observed"] and a["true_deployed"] == b["true_deployed"]
+        assert len(set(a["observed"])) > 1        # not a constant run (the test could fail)
+    for m in kw["methods"]:
+        assert (s_ray["methods"][m]["final_cost"] == s_local["methods"][m]["final_cost"])
+
+
+def test_authors_starts_is_validated_and_recorded():
+    from exohil.errors import ParameterError
+    from exohil.learning._bo_bench import _settings, run_hil_benchmark
+
+    with pytest.raises(ParameterError, match="authors_starts"):
+        run_hil_benchmark(authors_starts=0)
+    with pytest.raises(ParameterError, match="simulator"):
+        run_hil_benchmark(anomaly_model="vae.npz")
+    assert _settings(("exohil", "authors_bayes_opt"), 10) == {
+        "exohil": {}, "authors_bayes_opt": {"acq_starts": 10}}

@@ -107,3 +107,33 @@ def test_wearer_from_dataset_averages_the_walking_cycles():
     assert w.stride_time_s == pytest.approx(stride)
     assert np.allclose(w.q_h[:, 0], 0.5 + 0.4 * np.sin(pct), atol=2e-3)
     assert np.allclose(w.q_h[:, 1], 0.5 + 0.4 * np.sin(pct + np.pi), atol=2e-3)
+
+
+def test_sweep_summary_amplitude_and_roughness_of_a_sine_cycle():
+    from exohil.runtime.hil_session import profile_metrics, sweep_summary
+
+    k = np.arange(101)
+    h = 2 * np.pi / 100
+
+    def cyc(a):
+        return np.column_stack([a * np.sin(h * k), a * np.sin(h * k)])
+
+    def res(lam, a_best, same):
+        w0 = [0.0, 1.0]
+        return {"lambda": lam, "n_evaluations": 3, "n_failed": 0, "simulated_minutes": 0.4,
+                "wall_s": 1.0, "converged": False, "start_cost": 2.0, "best_cost": 1.0,
+                "best_weights": w0 if same else [0.5, 1.0], "start_weights": w0,
+                "best_profile": profile_metrics(cyc(a_best)),
+                "start_profile": profile_metrics(cyc(0.5)),
+                "wearer_profile": profile_metrics(cyc(0.6))}
+
+    rows = sweep_summary([res(0.0, 0.4, False), res(1.0, 0.5, True)])
+    # range of A sin = 2A; the periodic 2nd difference of a sampled sine is -4 sin^2(h/2) q,
+    # its RMS over the 101 samples (q[0] = q[100] = 0, 50 = sum of sin^2 over a period)
+    a = 0.4
+    assert rows[0]["best_amplitude_deg"] == pytest.approx(np.degrees(2 * a))
+    assert rows[0]["best_roughness_mrad"] == pytest.approx(
+        1e3 * 4 * np.sin(h / 2) ** 2 * a * np.sqrt(50 / 101))
+    assert rows[0]["wearer_amplitude_deg"] == pytest.approx(np.degrees(1.2))
+    assert rows[0]["model_best_amplitude_deg"] is None      # no GP in these results
+    assert not rows[0]["best_is_start"] and rows[1]["best_is_start"]

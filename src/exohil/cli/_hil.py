@@ -15,7 +15,7 @@ from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show
 @handle_errors
 def benchmark_hil(
     quick: bool = typer.Option(False, "--quick", help="4 simulated minutes per run instead "
-                               "of 14; bayes_opt with 1 acquisition start."),
+                               "of 14."),
     backend: str = typer.Option("local", "--backend", help="local | ray"),
     n_jobs: int = typer.Option(None, "--jobs", help="Worker processes (default: all CPUs)."),
     wearers: int = typer.Option(5, "--wearers", help="Held-out wearers."),
@@ -27,6 +27,12 @@ def benchmark_hil(
     out: Path = typer.Option(None, "--out", help="Directory for the raw runs and figure."),
     evaluator: str = typer.Option("surrogate", "--evaluator", help="surrogate | simulator "
                                   "(closed loop; default methods exohil, cmaes, random)."),
+    authors_starts: int = typer.Option(10, "--authors-starts", help="L-BFGS-B starts of "
+                                       "authors_bayes_opt's acquisition (bayes_opt default "
+                                       "10; fewer is recorded in method_settings)."),
+    anomaly_model: Path = typer.Option(None, "--anomaly-model", help="With --evaluator "
+                                       "simulator: VAE file for the score (default: the "
+                                       "stand-in score)."),
     json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
 ):
     """Compare this optimiser with the authors' protocol, CMA-ES and random search."""
@@ -47,7 +53,9 @@ def benchmark_hil(
         summary, runs = run_hil_benchmark(quick=quick, backend=backend, n_jobs=n_jobs,
                                           methods=chosen, n_wearers=wearers,
                                           seeds=tuple(range(seeds)), minutes=minutes, lam=lam,
-                                          progress=advance, evaluator=evaluator)
+                                          progress=advance, evaluator=evaluator,
+                                          authors_starts=authors_starts,
+                                          anomaly_model=anomaly_model)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         from exohil.data import atomic_write_text
@@ -62,7 +70,8 @@ def benchmark_hil(
         e = m["evals_to_5pct"]
         say(f"  {name:22s} evals to 5 %: {e['median']:>6} (IQR {e['iqr'][0]}..{e['iqr'][1]}),"
             f" reached {m['reached']:.0%}, final/best {m['final_cost_over_best']['median']:.3f},"
-            f" proposal {m['proposal_s']['median']:.3f} s")
+            f" proposal {m['proposal_s']['median']:.3f} s"
+            f" ({m['proposal_cpu_s']['median']:.3f} s CPU)")
     if json_out:
         emit_json(summary)
 
@@ -111,10 +120,24 @@ def personalize(
             f"{r['best_cost']:.5g} (start {r['start_cost']:.5g}), converged={r['converged']}, "
             f"evaluator={r['evaluator']}, {r['simulated_minutes']:.1f} simulated min in "
             f"{r['wall_s']:.0f} s wall")
+    table = None
     if len(results) > 1:
-        from exohil.runtime.hil_session import plot_lambda_sweep
+        from exohil.runtime.hil_session import plot_lambda_sweep, sweep_summary
         fig = plot_lambda_sweep(results, out / "lambda_sweep.png")
         say(f"figure: {fig}")
+        table = sweep_summary(results)
+        say("lambda  amplitude deg (best / model-best / start / intent)  "
+            "roughness mrad (same)")
+        for row in table:
+            amp = " / ".join("-" if row[f"{k}_amplitude_deg"] is None
+                             else f"{row[f'{k}_amplitude_deg']:.1f}"
+                             for k in ("best", "model_best", "start", "wearer"))
+            rough = " / ".join("-" if row[f"{k}_roughness_mrad"] is None
+                               else f"{row[f'{k}_roughness_mrad']:.2f}"
+                               for k in ("best", "model_best", "start", "wearer"))
+            say(f"{row['lambda']:<6g}  {amp:42s}  {rough}"
+                f"{'  (best = start)' if row['best_is_start'] else ''}")
     if json_out:
         emit_json(results[0] if len(results) == 1 else
-                  {"sweep": results, "figure": str(out / "lambda_sweep.png")})
+                  {"sweep": results, "sweep_summary": table,
+                   "figure": str(out / "lambda_sweep.png")})

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 
@@ -42,6 +43,18 @@ METHODS = ("exohil", "authors_bayes_opt", "cmaes", "random")
 EXTRA_METHODS = {"exohil_upsilon_0.5": ("exohil", {"upsilon": 0.5}),
                  "exohil_ard": ("exohil", {"lengthscale": "ard"})}
 BAND = 0.05
+#: L-BFGS-B starts of bayes_opt's acquisition maximisation (the package default)
+AUTHORS_STARTS = 10
+
+
+def _limit_blas_threads() -> None:
+    """One BLAS/OpenMP thread per worker (scikit-learn's GP in bayes_opt, numpy): with
+    ``n_jobs`` workers each spawning a thread per core the machine is oversubscribed."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+        return
+    threadpool_limits(1)
 
 
 def _method_spec(method: str):
@@ -59,6 +72,7 @@ def run_one(item: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
+    _limit_blas_threads()
     from exohil.learning._bo_surrogate import (
         SurrogateEvaluator,
         make_dmp,
@@ -77,11 +91,12 @@ def run_one(item: dict) -> dict:
     kw = {**kw, **item.get("opt_kw", {})}
     opt = make_optimizer(name, w0, mask=mask, seed=int(item["seed"]), **kw)
     rng = np.random.default_rng([int(item["seed"]), int(item["wearer_index"]), 77])
-    true_eval, true_deployed, observed, ask_s = [], [], [], []
+    true_eval, true_deployed, observed, ask_s, ask_cpu_s = [], [], [], [], []
     for _ in range(int(item["n_evals"])):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         x = opt.ask()
         ask_s.append(time.perf_counter() - t0)
+        ask_cpu_s.append(time.process_time() - c0)
         c = ev.cost(x, rng)
         opt.tell(x, c)
         observed.append(c)
@@ -91,7 +106,8 @@ def run_one(item: dict) -> dict:
             "seed": item["seed"], "method": item["method"],
             "eval_time_s": ev.eval_time_s, "true_x0": ev.true_cost(w0),
             "observed": observed, "true_eval": true_eval, "true_deployed": true_deployed,
-            "ask_s": ask_s, "n_halvings": getattr(opt, "n_halvings", 0)}
+            "ask_s": ask_s, "ask_cpu_s": ask_cpu_s,
+            "n_halvings": getattr(opt, "n_halvings", 0)}
 
 
 #: the simulator benchmark's cohort: generate_cohort(max(4, n_wearers), 7); wearers are taken
@@ -104,6 +120,7 @@ def run_one_simulator(item: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
+    _limit_blas_threads()
     from exohil.data.cohort import generate_cohort
     from exohil.learning._bo_simulator import SimulatorEvaluator
     from exohil.learning._bo_surrogate import make_dmp, sampled_gait_weights
@@ -116,18 +133,23 @@ def run_one_simulator(item: dict) -> dict:
     mask = dmp.mask(10)
     n_evals = int(item["n_evals"])
     stride_guess = 1.4
+    det = None
+    if item.get("anomaly_model") is not None:
+        from exohil.learning.anomaly import load_detector
+        det = load_detector(item["anomaly_model"])
     ev = SimulatorEvaluator(ds, int(item["wearer_index"]), item["lam"], dmp=dmp,
-                            seed=int(item["seed"]),
+                            seed=int(item["seed"]), detector=det,
                             seconds=n_evals * 7 * stride_guess + 30.0)
     w0 = sampled_gait_weights(ev.wearer, dmp, mask, seed=int(item["seed"]))
     name, kw = _method_spec(item["method"])
     kw = {**kw, **item.get("opt_kw", {})}
     opt = make_optimizer(name, w0, mask=mask, seed=int(item["seed"]), **kw)
-    observed, deployed, ask_s, statuses, secs = [], [], [], [], []
+    observed, deployed, ask_s, ask_cpu_s, statuses, secs = [], [], [], [], [], []
     for _ in range(n_evals):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         x = opt.ask()
         ask_s.append(time.perf_counter() - t0)
+        ask_cpu_s.append(time.process_time() - c0)
         q = ev.desired(x)
         r = ev.walk(np.broadcast_to(q, (6,) + q.shape), blend=0.1)
         c = hil_cost(r["q_d"], r["q"], r["s"], ev.lam) if r["status"] == "ok" else math.nan
@@ -149,8 +171,10 @@ def run_one_simulator(item: dict) -> dict:
             "seed": item["seed"], "method": item["method"],
             "eval_time_s": float(np.mean(secs)), "true_x0": observed[0],
             "observed": observed, "true_eval": observed, "true_deployed": deployed,
-            "ask_s": ask_s, "n_halvings": getattr(opt, "n_halvings", 0),
-            "statuses": statuses, "evaluator": "simulator"}
+            "ask_s": ask_s, "ask_cpu_s": ask_cpu_s,
+            "n_halvings": getattr(opt, "n_halvings", 0),
+            "statuses": statuses, "evaluator": "simulator",
+            "score_source": ev.score_source}
 
 
 def _median_iqr(v) -> dict:
@@ -177,7 +201,7 @@ def summarise(runs: list[dict], methods) -> dict:
     out = {}
     for m in methods:
         rs = [r for r in runs if r["method"] == m]
-        evals, minutes, final, ratio, asks = [], [], [], [], []
+        evals, minutes, final, ratio, asks, asks_cpu = [], [], [], [], [], []
         for r in rs:
             thr = (1.0 + BAND) * best[r["wearer"]]
             hit = np.flatnonzero(np.asarray(r["true_deployed"]) <= thr)
@@ -187,6 +211,7 @@ def summarise(runs: list[dict], methods) -> dict:
             final.append(r["true_deployed"][-1])
             ratio.append(r["true_deployed"][-1] / best[r["wearer"]])
             asks.extend(r["ask_s"][1:])
+            asks_cpu.extend(r.get("ask_cpu_s", [])[1:])
         out[m] = {"evals_to_5pct": _median_iqr(evals),
                   "minutes_to_5pct": _median_iqr(minutes),
                   "reached": float(np.mean(np.isfinite(evals))) if evals else math.nan,
@@ -194,6 +219,11 @@ def summarise(runs: list[dict], methods) -> dict:
                   "final_cost_over_best": _median_iqr(ratio),
                   "proposal_s": {"median": float(np.median(asks)) if asks else math.nan,
                                  "p90": float(np.percentile(asks, 90)) if asks else math.nan},
+                  # CPU time of the worker process: what a proposal costs on a core of its
+                  # own (wall time includes waiting for other processes on a shared machine)
+                  "proposal_cpu_s": {
+                      "median": float(np.median(asks_cpu)) if asks_cpu else math.nan,
+                      "p90": float(np.percentile(asks_cpu, 90)) if asks_cpu else math.nan},
                   "n_runs": len(rs)}
     per_wearer = {}
     for w in best:
@@ -206,21 +236,34 @@ def summarise(runs: list[dict], methods) -> dict:
 def run_hil_benchmark(*, quick: bool = False, backend: str = "local", n_jobs: int | None = None,
                       methods=None, n_wearers: int = 5, seeds=(0, 1, 2),
                       minutes: float | None = None, lam: float = 0.5, wearer_seed: int = 2024,
-                      progress=None, evaluator: str = "surrogate") -> tuple[dict, list[dict]]:
+                      progress=None, evaluator: str = "surrogate",
+                      authors_starts: int = AUTHORS_STARTS,
+                      anomaly_model=None) -> tuple[dict, list[dict]]:
     """Run the benchmark; returns (summary JSON, raw runs).
 
     ``minutes`` of simulated walking per run (default 14, the paper's session; 4 with
     ``quick``) sets the number of evaluations from the median stride time of the wearers.
+    ``authors_starts``: L-BFGS-B starts of ``authors_bayes_opt``'s acquisition (the package
+    default, 10; fewer is a handicap and is recorded in ``method_settings``).
     ``evaluator="simulator"``: the closed loop (wearers of ``generate_cohort(max(4,
-    n_wearers), 7)`` from the last down), see the module docstring.
+    n_wearers), 7)`` from the last down), see the module docstring; ``anomaly_model`` (a
+    :func:`~exohil.learning.anomaly.load_detector` file) replaces its stand-in score by the
+    VAE's (simulator only).
     """
+    authors_starts = int(authors_starts)
+    if authors_starts < 1:
+        raise ParameterError(f"authors_starts must be >= 1, got {authors_starts}")
     if evaluator == "simulator":
         return _run_sim_benchmark(quick=quick, backend=backend, n_jobs=n_jobs,
                                   methods=methods, n_wearers=n_wearers, seeds=seeds,
-                                  minutes=minutes, lam=lam, progress=progress)
+                                  minutes=minutes, lam=lam, progress=progress,
+                                  authors_starts=authors_starts, anomaly_model=anomaly_model)
     if evaluator != "surrogate":
         raise ParameterError(f"evaluator must be 'surrogate' or 'simulator', got "
                              f"{evaluator!r}")
+    if anomaly_model is not None:
+        raise ParameterError("an anomaly model is only used by the simulator evaluator. "
+                             "Fix: add --evaluator simulator")
     from exohil.learning._bo_surrogate import SurrogateParams, make_wearers
     from exohil.runtime.parallel import map_tasks
 
@@ -234,11 +277,7 @@ def run_hil_benchmark(*, quick: bool = False, backend: str = "local", n_jobs: in
     params = SurrogateParams()
     stride = float(np.median([w.stride_time_s for w in wearers]))
     n_evals = max(8, int(minutes * 60.0 / (params.strides_per_update * stride)))
-    # bayes_opt's finite-difference L-BFGS-B takes 10-60 s per proposal at 30 dimensions:
-    # the quick run gives it 1 start instead of 10 (stated in the JSON).
-    settings = {m: dict(_method_spec(m)[1]) for m in methods}
-    if quick and "authors_bayes_opt" in settings:
-        settings["authors_bayes_opt"]["acq_starts"] = 1
+    settings = _settings(methods, authors_starts)
     items = [{"wearer_index": i, "n_wearers": n_wearers, "wearer_seed": wearer_seed,
               "seed": int(s), "method": m, "n_evals": n_evals, "lam": float(lam),
               "opt_kw": settings[m] if m in METHODS else {}}
@@ -262,8 +301,17 @@ def run_hil_benchmark(*, quick: bool = False, backend: str = "local", n_jobs: in
     return summary, runs
 
 
+def _settings(methods, authors_starts: int) -> dict:
+    """The keyword arguments of every method, as run (the JSON's ``method_settings``)."""
+    settings = {m: dict(_method_spec(m)[1]) for m in methods}
+    if "authors_bayes_opt" in settings:
+        settings["authors_bayes_opt"]["acq_starts"] = int(authors_starts)
+    return settings
+
+
 def _run_sim_benchmark(*, quick, backend, n_jobs, methods, n_wearers, seeds, minutes, lam,
-                       progress, cohort_seed: int = 7) -> tuple[dict, list[dict]]:
+                       progress, authors_starts=AUTHORS_STARTS, anomaly_model=None,
+                       cohort_seed: int = 7) -> tuple[dict, list[dict]]:
     from exohil.runtime.parallel import map_tasks
 
     methods = tuple(("exohil", "cmaes", "random") if methods is None else methods)
@@ -274,14 +322,13 @@ def _run_sim_benchmark(*, quick, backend, n_jobs, methods, n_wearers, seeds, min
     minutes = (4.0 if quick else 14.0) if minutes is None else float(minutes)
     stride = 1.1                                   # nominal, for the number of evaluations
     n_evals = max(4, int(minutes * 60.0 / (7 * stride)))
-    settings = {m: dict(_method_spec(m)[1]) for m in methods}
-    if quick and "authors_bayes_opt" in settings:
-        settings["authors_bayes_opt"]["acq_starts"] = 1
+    settings = _settings(methods, authors_starts)
     n_cohort = max(SIM_COHORT_SIZE, n_wearers)
     items = [{"wearer_index": n_cohort - 1 - i, "n_wearers": n_wearers,
               "wearer_seed": cohort_seed,
               "seed": int(s), "method": m, "n_evals": n_evals, "lam": float(lam),
-              "opt_kw": settings[m] if m in METHODS else {}}
+              "opt_kw": settings[m] if m in METHODS else {},
+              "anomaly_model": None if anomaly_model is None else str(anomaly_model)}
              for i in range(n_wearers) for s in seeds for m in methods]
     t0 = time.perf_counter()
     runs = map_tasks(run_one_simulator, items, backend=backend, n_jobs=n_jobs,
@@ -292,7 +339,10 @@ def _run_sim_benchmark(*, quick, backend, n_jobs, methods, n_wearers, seeds, min
         "benchmark": "hil", "evaluator": "simulator",
         "evaluator_note": "exohil.learning._bo_simulator: 1 kHz closed loop (exohil.sim, "
                           "variable impedance controller, optimised mode, sensor noise), "
-                          "stand-in anomaly score; costs are observed (noisy) J_HIL",
+                          f"{'VAE' if anomaly_model is not None else 'stand-in'} anomaly "
+                          "score; costs are observed (noisy) J_HIL",
+        "score_source": "vae" if anomaly_model is not None else "stand-in",
+        "anomaly_model": None if anomaly_model is None else Path(anomaly_model).name,
         "n_wearers": n_wearers, "seeds": list(seeds), "n_evals": n_evals,
         "simulated_minutes": sim_min, "method_settings": settings, "lambda": lam,
         "band": BAND, "dimension": 30, "quick": bool(quick), "backend": backend,

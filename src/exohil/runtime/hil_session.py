@@ -52,7 +52,8 @@ from exohil.errors import ParameterError, StateFileError
 from exohil.learning.hil_cost import check_lambda, hil_cost
 
 __all__ = ["LAMBDA_SWEEP", "EVALUATORS", "SessionConfig", "HILSession", "crossfade",
-           "run_personalize", "plot_lambda_sweep", "profile_metrics", "wearer_from_dataset"]
+           "run_personalize", "plot_lambda_sweep", "profile_metrics", "sweep_summary",
+           "wearer_from_dataset"]
 
 LAMBDA_SWEEP = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -276,6 +277,7 @@ class HILSession:
             "wearer_profile": profile_metrics(self.ev.wearer.q_h),
             "config": asdict(self.cfg), "out": str(self.out),
         }
+        res.update(self._model_best(X, status))
         if hasattr(self.ev, "score_source"):
             res["score_source"] = self.ev.score_source
             res["controller_faults"] = int(getattr(self.ev, "n_faults", 0))
@@ -284,6 +286,48 @@ class HILSession:
             res["true_start_cost"] = self.ev.true_cost(self.opt.x0)
             res["true_best_cost"] = self.ev.true_cost(w_best)
         return res
+
+
+    def _model_best(self, X: np.ndarray, status) -> dict:
+        """The evaluated point with the lowest GP posterior mean (a noise-robust alternative
+        to the best *observed* point, which a lucky window can win); reported, not deployed."""
+        ok = np.array([s == "ok" for s in status], dtype=bool)
+        if not hasattr(self.opt, "predict") or int(ok.sum()) < 2:
+            return {"model_best_index": None}
+        idx = np.flatnonzero(ok)
+        mu, _ = self.opt.predict(X[idx])
+        k = int(idx[int(np.argmin(mu))])
+        q = self.ev.desired(X[k])
+        return {"model_best_index": k, "model_best_predicted_cost": float(np.min(mu)),
+                "model_best_weights": X[k].tolist(), "q_d_model_best_rad": q.tolist(),
+                "model_best_profile": profile_metrics(q)}
+
+
+def sweep_summary(results: list[dict]) -> list[dict]:
+    """Per lambda of a sweep: amplitude (range, deg) and roughness (RMS 2nd difference over
+    the 101-sample cycle, mrad) of the optimised knee profile, mean of the two knees, next to
+    those of the start profile and the wearer's intent (the paper's Fig. 13 finding: lambda = 1
+    lazy / small amplitude, lambda = 0 fluctuating). ``best_is_start``: the best observation
+    was the start vector itself (nothing to compare then)."""
+    def mets(r, key):
+        m = r.get(key)
+        if not m:
+            return None, None
+        return (float(np.degrees(np.mean(m["amplitude_rad"]))),
+                float(1e3 * np.mean(m["roughness_rad"])))
+
+    rows = []
+    for r in results:
+        row = {"lambda": r["lambda"], "n_evaluations": r["n_evaluations"],
+               "n_failed": r["n_failed"], "simulated_minutes": r["simulated_minutes"],
+               "wall_s": r["wall_s"], "converged": r["converged"],
+               "start_cost": r["start_cost"], "best_cost": r["best_cost"],
+               "best_is_start": bool(np.array_equal(r["best_weights"], r["start_weights"]))}
+        for name, key in (("best", "best_profile"), ("model_best", "model_best_profile"),
+                          ("start", "start_profile"), ("wearer", "wearer_profile")):
+            row[f"{name}_amplitude_deg"], row[f"{name}_roughness_mrad"] = mets(r, key)
+        rows.append(row)
+    return rows
 
 
 def wearer_from_dataset(dataset, wearer):
