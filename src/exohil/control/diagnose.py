@@ -204,15 +204,35 @@ def main(argv=None) -> int:
     ap.add_argument("--B", type=float, default=None, help="rotor inertia, kg*m^2")
     ap.add_argument("--uf-highpass", type=float, default=0.0,
                     help="ControllerParams.uf_highpass_rad_s")
+    ap.add_argument("--latency", type=float, default=None,
+                    help="ControllerParams.latency_s (default the simulator preset's)")
+    ap.add_argument("--ideal-sensors", action="store_true",
+                    help="diagnostic: 2^20-line encoders, no noise, no latency (controller "
+                         "told so)")
+    ap.add_argument("--no-envelope", action="store_true",
+                    help="diagnostic: actuator speed limit 30 rad/s and torque limit 100 N*m "
+                         "(the torque-speed envelope never binds)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     from exohil.control._params import ControllerParams
     from exohil.dynamics import SEAParams
-    sea = SEAParams() if a.B is None else SEAParams(inertia_kgm2=a.B)
-    p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad,
-                                   uf_highpass_rad_s=a.uf_highpass)
+    from exohil.sim.sensors import SensorParams
+    sea_kw = {} if a.B is None else {"inertia_kgm2": a.B}
+    if a.no_envelope:
+        sea_kw.update(speed_limit_rad_s=30.0, torque_limit_nm=100.0)
+    sea = SEAParams(**sea_kw)
+    kw = {"uf_highpass_rad_s": a.uf_highpass}
+    if a.latency is not None:
+        kw["latency_s"] = a.latency
+    sensors = None
+    if a.ideal_sensors:
+        sensors = SensorParams(encoder_lines=2 ** 20, encoder_noise_counts=0.0,
+                               latency_ticks=0)
+        kw.update(encoder_lines=2 ** 20, latency_s=0.5e-3,
+                  deflection_resolution_rad=2.0 * math.pi / 2 ** 22)
+    p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
     d = residual_diagnosis(seconds=a.seconds, seed=a.seed, heel_strike_delay_s=a.heel_strike_delay,
-                           params=p, sea=sea)
+                           params=p, sea=sea, sensor_params=sensors)
     if a.json:
         print(json.dumps(d))
     else:
