@@ -24,9 +24,13 @@ def train_anomaly(
     epochs: int = typer.Option(60, help="Training epochs."),
     seed: int = typer.Option(0, help="Seed of simulation and training."),
     source: str = typer.Option("auto", help="auto | sim | synthetic (stand-in)."),
+    mode: str = typer.Option("normative", help="Recording mode of the normal data: normative "
+                             "(the robot assists, as in use) | transparent."),
+    torque: str = typer.Option("spring", help="Torque channels: spring | dob | spring+dob "
+                               "(dob = the controller's disturbance observer; normative only)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
-    """Train the VAE conflict detector on normal transparent-mode data of a cohort."""
+    """Train the VAE conflict detector on normal recordings of a cohort (all five tasks)."""
     from exohil.data import Dataset
     from exohil.learning.anomaly_bench import train_anomaly_model
 
@@ -36,7 +40,8 @@ def train_anomaly(
         det, summary = train_anomaly_model(ds, inputs=inputs, window_s=window_s,
                                            stride_s=stride_s, feature_rate_hz=feature_rate_hz,
                                            seconds=seconds, epochs=epochs, seed=seed,
-                                           source=source, progress=adv)
+                                           source=source, progress=adv, mode=mode,
+                                           torque=torque)
     det.save(out)
     summary["model"] = str(out)
     if json_:
@@ -55,19 +60,32 @@ def benchmark_anomaly(
     out: Path | None = typer.Option(None, "--out", help="Directory for the figures."),
     seed: int = typer.Option(0, help="Seed of cohort, simulation and training."),
     source: str = typer.Option("auto", help="auto | sim | synthetic (stand-in)."),
+    mode: str = typer.Option("normative", help="Recording mode of the test and calibration "
+                             "recordings: normative | transparent."),
+    train_mode: str = typer.Option("normative", "--train-mode",
+                                   help="Recording mode of the training recordings."),
+    torque: str = typer.Option("spring", help="Torque channels: spring | dob | spring+dob."),
+    calibration: str = typer.Option("wearer", help="wearer (score / the held-out wearer's "
+                                    "normal median) | none (raw score)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
-    """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines."""
+    """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines.
+
+    The protocol before the assisted default: --mode transparent --train-mode transparent
+    --calibration none.
+    """
     from dataclasses import replace
 
-    from exohil.learning.anomaly_bench import FULL, QUICK, run_benchmark
+    from exohil.learning.anomaly_bench import FULL, QUICK, check_config, run_benchmark
 
-    cfg = replace(QUICK if quick else FULL, seed=seed, source=source)
+    cfg = replace(QUICK if quick else FULL, seed=seed, source=source, mode=mode,
+                  train_mode=train_mode, torque=torque, calibration=calibration)
+    check_config(cfg)
     n = (cfg.n_train * 5 + len(cfg.scenarios) * len(cfg.severities) * cfg.n_test
          * len(cfg.test_tasks) + cfg.n_test + 3)
     with progress_bar("benchmark anomaly", n, show_progress(json_)) as adv:
         res = run_benchmark(cfg, out_dir=out, progress=adv)
-    say(f"source: {res['source']}")
+    say(f"source: {res['source']}; torque {torque}, calibration {calibration}")
     say(f"{'scenario':<18}{'both':>8}{'torque':>8}{'encoder':>9}{'pca':>8}{'iforest':>9}"
         "   (AUC, medium severity)")
     for sc, v in res["auc"].items():

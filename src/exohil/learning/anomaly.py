@@ -3,7 +3,8 @@
 Pipeline
 --------
 1. **Features** (:func:`build_features`): per control sample, the interaction torque from the
-   spring deflection ``tau_spring = K (theta - q)`` of each joint, the joint angle ``q`` and the
+   spring deflection ``tau_spring = K (theta - q)`` of each joint (and/or the controller's
+   disturbance-observer estimate ``tau_hat``, ``WindowSpec.torque``), the joint angle ``q`` and the
    gait phase encoded as ``(sin phase, cos phase)`` (so that 2 pi and 0 are neighbours). Which of
    them enter is the model's ``inputs``: ``"both"`` (torque + angle + phase, the paper's
    multimodal detector), ``"torque"`` (torque only) or ``"encoder"`` (angle + phase only).
@@ -18,6 +19,10 @@ Pipeline
    window decoded from the posterior mean. Higher = more anomalous (note: the *opposite* sign of
    scikit-learn's ``score_samples`` convention for outlier detectors, because the paper's score s
    is a reconstruction error and the controller's w(s) expects it).
+
+**Per-wearer calibration** (optional, :meth:`VAEDetector.calibrate_wearer`): the score is
+divided by its median over a few seconds of the new wearer's normal walking (a departure; the
+paper's Figs. 7-8 are per participant).
 
 Windows that contain NaN/inf get a NaN score and ``valid = False``; a stream shorter than one
 window yields no score. The equations of the network (re-parameterisation, L_VAE with its KL
@@ -44,19 +49,25 @@ from exohil.errors import FormatError, ModelMismatchError, ParameterError
 from exohil.learning._anomaly_vae import WEIGHT_NAMES, NumpyVAE, net_from_weights, train_vae
 
 __all__ = [
-    "INPUTS", "CHANNEL_WEIGHTINGS", "MODEL_FORMAT", "MODEL_FORMAT_VERSION", "QUANTILE_LEVELS",
+    "INPUTS", "TORQUE_SOURCES", "CHANNEL_WEIGHTINGS", "MODEL_FORMAT", "MODEL_FORMAT_VERSION",
+    "QUANTILE_LEVELS", "MIN_CALIBRATION_WINDOWS",
     "WindowSpec", "build_features", "make_windows", "window_labels", "window_end_index",
     "VAEDetector", "PCADetector", "IsolationForestDetector", "StreamingScorer",
     "load_detector",
 ]
 
 INPUTS: tuple[str, ...] = ("both", "torque", "encoder")
+#: Where the interaction-torque channels come from: the spring deflection K (theta - q), the
+#: controller's disturbance-observer estimate tau_hat (impedance modes), or both.
+TORQUE_SOURCES: tuple[str, ...] = ("spring", "dob", "spring+dob")
 CHANNEL_WEIGHTINGS: tuple[str, ...] = ("none", "residual")
 _SAVED_PARAMS = ("hidden", "latent", "epochs", "batch_size", "lr", "beta", "seed",
                  "validation_fraction", "channel_weighting")
 MODEL_FORMAT = "exohil-anomaly-vae"
 MODEL_FORMAT_VERSION = 1
 QUANTILE_LEVELS: tuple[float, ...] = (0.5, 0.9, 0.95, 0.99, 0.999)
+#: Fewest normal windows :meth:`VAEDetector.calibrate_wearer` accepts.
+MIN_CALIBRATION_WINDOWS = 10
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,6 +95,11 @@ class WindowSpec:
     joints : tuple of str
         Joints whose torque / angle enter, names from :data:`exohil.data.JOINTS`.
     inputs : {"both", "torque", "encoder"}
+    torque : {"spring", "dob", "spring+dob"}
+        Source of the torque channels: the spring deflection torque ``tau_spring_<joint>``
+        (default, the only one before this option existed: model files without it read as
+        "spring"), the disturbance-observer estimate ``tau_hat_<joint>`` of an impedance
+        controller, or both (spring channels first).
     """
 
     window_s: float = 1.0
@@ -92,6 +108,7 @@ class WindowSpec:
     feature_rate_hz: float = 50.0
     joints: tuple[str, ...] = ("knee_l", "knee_r")
     inputs: str = "both"
+    torque: str = "spring"
 
     def __post_init__(self):
         object.__setattr__(self, "joints", tuple(str(j) for j in self.joints))
@@ -103,6 +120,9 @@ class WindowSpec:
         if self.inputs not in INPUTS:
             raise ParameterError(f"WindowSpec.inputs must be one of {INPUTS}, "
                                  f"got {self.inputs!r}")
+        if self.torque not in TORQUE_SOURCES:
+            raise ParameterError(f"WindowSpec.torque must be one of {TORQUE_SOURCES}, "
+                                 f"got {self.torque!r}")
         if not self.joints or len(set(self.joints)) != len(self.joints) or any(
                 j not in JOINTS for j in self.joints):
             raise ParameterError(f"WindowSpec.joints must be distinct names from {JOINTS}, "
@@ -144,9 +164,22 @@ class WindowSpec:
     @property
     def channels(self) -> tuple[str, ...]:
         """Channel names in column order."""
-        tau = tuple(f"tau_spring_{j}" for j in self.joints)
+        tau = ()
+        if self.torque in ("spring", "spring+dob"):
+            tau += tuple(f"tau_spring_{j}" for j in self.joints)
+        if self.torque in ("dob", "spring+dob"):
+            tau += tuple(f"tau_hat_{j}" for j in self.joints)
         enc = tuple(f"q_{j}" for j in self.joints) + ("phase_sin", "phase_cos")
         return {"both": tau + enc, "torque": tau, "encoder": enc}[self.inputs]
+
+    @property
+    def uses_dob(self) -> bool:
+        """True when the torque channels need the disturbance-observer estimate tau_hat."""
+        return self.inputs != "encoder" and self.torque != "spring"
+
+    @property
+    def uses_spring(self) -> bool:
+        return self.inputs != "encoder" and self.torque != "dob"
 
     @property
     def n_channels(self) -> int:
@@ -172,20 +205,24 @@ class WindowSpec:
     def from_dict(cls, d: dict) -> WindowSpec:
         d = dict(d)
         d["joints"] = tuple(d["joints"])
+        d.setdefault("torque", "spring")          # files written before the option existed
         return cls(**d)
 
 
-def build_features(tau_spring, q, phase, spec: WindowSpec) -> np.ndarray:
+def build_features(tau_spring, q, phase, spec: WindowSpec, tau_hat=None) -> np.ndarray:
     """Per-sample feature matrix in the column order of ``spec.channels``.
 
     Parameters
     ----------
     tau_spring : array (n_steps, len(spec.joints))
-        Spring deflection torque K (theta - q), N*m.
+        Spring deflection torque K (theta - q), N*m (not read when ``spec.torque == "dob"``).
     q : array (n_steps, len(spec.joints))
         Joint angles, rad.
     phase : array (n_steps,)
         Gait phase, rad (any branch: only sin and cos enter).
+    tau_hat : array (n_steps, len(spec.joints)) or None
+        Disturbance-observer estimate of the interaction torque, N*m; required when
+        ``spec.torque`` is "dob" or "spring+dob".
 
     Returns
     -------
@@ -202,8 +239,20 @@ def build_features(tau_spring, q, phase, spec: WindowSpec) -> np.ndarray:
         raise ParameterError(f"build_features: tau_spring {tau.shape} and q {qq.shape} must be "
                              f"(n_steps={n}, n_joints={nj}) like phase and spec.joints")
     cols = []
-    if spec.inputs in ("both", "torque"):
+    if spec.uses_dob:
+        if tau_hat is None:
+            raise ParameterError(f"the layout uses the disturbance-observer torque "
+                                 f"(torque={spec.torque!r}) but no tau_hat was given. Fix: pass "
+                                 "tau_hat (the log of an impedance mode) or use torque='spring'")
+        th = np.asarray(tau_hat, dtype=np.float64)
+        th = th.reshape(-1, 1) if th.ndim == 1 else th
+        if th.shape != (n, nj):
+            raise ParameterError(f"build_features: tau_hat {th.shape} must be (n_steps={n}, "
+                                 f"n_joints={nj})")
+    if spec.uses_spring:
         cols.append(tau)
+    if spec.uses_dob:
+        cols.append(th)
     if spec.inputs in ("both", "encoder"):
         cols += [qq, np.sin(ph)[:, None], np.cos(ph)[:, None]]
     return np.concatenate(cols, axis=1)
@@ -315,6 +364,7 @@ class _WindowDetector:
         # A constant channel would divide by zero: leave it un-scaled (range 1).
         self._inv_range_ = 1.0 / np.where(rng_ > 1e-12, rng_, 1.0)
         self.n_features_in_ = self.spec.n_inputs
+        self.score_scale_ = 1.0
         return X
 
     def _split(self, n: int, fraction: float, seed: int):
@@ -352,7 +402,7 @@ class _WindowDetector:
         valid = np.all(np.isfinite(X), axis=(1, 2))
         scores = np.full(X.shape[0], np.nan)
         if np.any(valid):
-            scores[valid] = self._score_impl(self._normalise(X[valid]))
+            scores[valid] = self._score_impl(self._normalise(X[valid])) * self.score_scale_
         return scores, valid
 
     def score_samples(self, X) -> np.ndarray:
@@ -365,6 +415,40 @@ class _WindowDetector:
         if not np.any(np.isfinite(s)):
             raise ParameterError("calibrate needs at least one finite window")
         self._set_quantiles(s)
+        return self
+
+    def calibrate_wearer(self, X, min_windows: int = MIN_CALIBRATION_WINDOWS
+                         ) -> _WindowDetector:
+        """Per-wearer calibration on normal windows ``X`` of one wearer; returns self.
+
+        Sets :attr:`score_scale_` to 1 / (median raw score of ``X``), so every later score
+        (:meth:`score_windows`, and a :class:`StreamingScorer` made afterwards) is the raw
+        score divided by this wearer's normal median (1 = typical for this wearer), and
+        recomputes :attr:`normal_score_quantiles_`, :attr:`normal_scores_` and
+        :attr:`threshold_` from the calibrated scores of ``X``. Calling it again replaces the
+        previous calibration (it is always relative to the raw score).
+
+        A departure from the paper (which reports per-participant traces, Figs. 7-8, but no
+        calibration step): the normal interaction torque of an assisted wearer depends on how
+        far their gait is from the robot's reference, so raw scores of different wearers are
+        on different scales. ``X``: (n, n_points, n_channels) windows of normal walking,
+        e.g. the first 15 s with the robot assisting; at least ``min_windows`` finite ones
+        (10 = 2 s of walking at the default 1 s / 0.1 s windows).
+        """
+        self._check_fitted()
+        self.score_scale_ = 1.0
+        s = self.score_samples(X)
+        s = s[np.isfinite(s)]
+        if s.size < min_windows:
+            raise ParameterError(f"calibrate_wearer needs at least {min_windows} finite "
+                                 f"windows of normal walking, got {s.size}. Fix: record "
+                                 "a few more seconds")
+        med = float(np.median(s))
+        if not med > 0:
+            raise ParameterError(f"calibrate_wearer: the median normal score is {med}; "
+                                 "cannot scale by it")
+        self.score_scale_ = 1.0 / med
+        self._set_quantiles(s * self.score_scale_)
         return self
 
 
@@ -404,7 +488,9 @@ class VAEDetector(_WindowDetector):
     windows, ``channel_weights_`` (n_channels,) (ones unless ``channel_weighting="residual"``),
     ``normal_score_quantiles_`` ({level: score}, levels :data:`QUANTILE_LEVELS`), ``threshold_``
     (the 0.99 quantile), ``normal_scores_`` (the sorted scores of the held-out normal windows,
-    e.g. for :func:`exohil.control.calibrate_score_scaling`), ``n_features_in_``.
+    e.g. for :func:`exohil.control.calibrate_score_scaling`), ``n_features_in_``,
+    ``score_scale_`` (1.0, or 1 / the wearer's normal median after :meth:`calibrate_wearer`;
+    :meth:`channel_errors` is *not* scaled).
     """
 
     def __init__(self, spec: WindowSpec | None = None, *, hidden: int = 128, latent: int = 16,
@@ -500,8 +586,8 @@ class VAEDetector(_WindowDetector):
         """Raise :class:`ModelMismatchError` unless ``spec`` is this model's layout."""
         mine = self.spec
         diffs = [f"{k}: model {getattr(mine, k)!r} vs stream {getattr(spec, k)!r}"
-                 for k in ("inputs", "joints", "window_s", "stride_s", "sample_rate_hz",
-                           "feature_rate_hz")
+                 for k in ("inputs", "torque", "joints", "window_s", "stride_s",
+                           "sample_rate_hz", "feature_rate_hz")
                  if getattr(mine, k) != getattr(spec, k)]
         if diffs:
             raise ModelMismatchError("the anomaly model was trained on other features: "
@@ -524,6 +610,7 @@ class VAEDetector(_WindowDetector):
                                        for k, v in self.normal_score_quantiles_.items()},
             "loss_history": [float(v) for v in self.loss_history_],
             "normalisation": "min-max per channel over the training windows",
+            "score_scale": float(self.score_scale_),
         }
         arrays = {"meta": np.array(json.dumps(meta, sort_keys=True)),
                   "data_min": self.data_min_, "data_max": self.data_max_,
@@ -591,6 +678,12 @@ class VAEDetector(_WindowDetector):
         r = det.data_max_ - det.data_min_
         det._inv_range_ = 1.0 / np.where(r > 1e-12, r, 1.0)
         det.n_features_in_ = spec.n_inputs
+        try:
+            det.score_scale_ = float(meta.get("score_scale", 1.0))   # absent in older files
+        except (TypeError, ValueError):
+            raise FormatError("anomaly model has an invalid score_scale", path=path) from None
+        if not (math.isfinite(det.score_scale_) and det.score_scale_ > 0):
+            raise FormatError(f"anomaly model has score_scale {det.score_scale_}", path=path)
         det.loss_history_ = list(meta.get("loss_history", []))
         det.normal_score_quantiles_ = {float(k): float(v) for k, v in
                                        meta["normal_score_quantiles"].items()}
@@ -675,11 +768,15 @@ class IsolationForestDetector(_WindowDetector):
 class StreamingScorer:
     """Scores a VAE detector online, one control sample at a time.
 
-    Push ``(tau_spring, q, phase)`` every control tick with :meth:`push`; every ``stride_s``
+    Push ``(tau_spring, q, phase)`` (and ``tau_hat`` for a model with disturbance-observer
+    channels) every control tick with :meth:`push`; every ``stride_s``
     (once a full window has been seen) it scores the latest window and returns True. Before the
     first full window there is no score (``score`` is NaN, ``n_scores`` 0): nothing is
     fabricated. A window that contains a NaN/inf sample gives ``score = NaN`` and
     ``valid = False``. The same windows as :func:`make_windows` are scored.
+
+    The score is multiplied by the detector's ``score_scale_`` as it is when the scorer is
+    made (call :meth:`VAEDetector.calibrate_wearer` first for a per-wearer calibrated score).
 
     All buffers are made here: after construction :meth:`push` allocates no arrays (a doubled
     ring buffer keeps the latest window contiguous), and scoring runs the numpy MLP
@@ -720,12 +817,15 @@ class StreamingScorer:
         nj = len(spec.joints)
         c = spec.n_channels
         W = spec.n_points
-        self._use_tau = spec.inputs in ("both", "torque")
+        self._use_tau = spec.uses_spring
+        self._use_dob = spec.uses_dob
         self._use_enc = spec.inputs in ("both", "encoder")
         self._acc = np.zeros(c)
         off = 0
         self._acc_tau = self._acc[0:nj] if self._use_tau else None
         off = nj if self._use_tau else 0
+        self._acc_dob = self._acc[off:off + nj] if self._use_dob else None
+        off += nj if self._use_dob else 0
         self._acc_q = self._acc[off:off + nj] if self._use_enc else None
         self._i_sin = off + nj
         self._tmp = np.zeros(nj)
@@ -739,6 +839,7 @@ class StreamingScorer:
         self._inv = np.tile(detector._inv_range_, W)
         self._net = NumpyVAE(detector.weights_, detector._np._scale)
         self._inv_dec = 1.0 / spec.decimation
+        self._scale = float(detector.score_scale_)
         self.reset()
 
     def reset(self) -> None:
@@ -752,15 +853,24 @@ class StreamingScorer:
         self.score = math.nan
         self.valid = False
 
-    def push(self, tau_spring: np.ndarray, q: np.ndarray, phase: float) -> bool:
+    def push(self, tau_spring: np.ndarray, q: np.ndarray, phase: float,
+             tau_hat: np.ndarray | None = None) -> bool:
         """Add one control sample; True if a new score was emitted (then read ``score``).
 
-        ``tau_spring`` and ``q`` have shape (len(joints),) in the stream's joint order (N*m,
-        rad); ``phase`` is the gait phase (rad). Unchecked (hot path).
+        ``tau_spring``, ``q`` (and ``tau_hat``, the disturbance-observer estimate, needed only
+        by a model with ``spec.torque`` "dob" / "spring+dob") have shape (len(joints),) in the
+        stream's joint order (N*m, rad); ``phase`` is the gait phase (rad). Unchecked (hot
+        path), except that a dob model pushed without ``tau_hat`` raises ParameterError.
         """
         if self._use_tau:
             np.take(tau_spring, self._idx, out=self._tmp)
             np.add(self._acc_tau, self._tmp, out=self._acc_tau)
+        if self._use_dob:
+            if tau_hat is None:
+                raise ParameterError("this anomaly model uses the disturbance-observer torque: "
+                                     "push(tau_spring, q, phase, tau_hat)")
+            np.take(tau_hat, self._idx, out=self._tmp)
+            np.add(self._acc_dob, self._tmp, out=self._acc_dob)
         if self._use_enc:
             np.take(q, self._idx, out=self._tmp)
             np.add(self._acc_q, self._tmp, out=self._acc_q)
@@ -794,7 +904,7 @@ class StreamingScorer:
         window = self._views[(b + 1) % W]
         np.subtract(window, self._dmin, out=self._xn)
         np.multiply(self._xn, self._inv, out=self._xn)
-        s = self._net.score(self._xn)
+        s = self._net.score(self._xn) * self._scale
         self.valid = math.isfinite(s)
         self.score = s if self.valid else math.nan
         return True

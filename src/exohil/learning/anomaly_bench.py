@@ -2,18 +2,26 @@
 
 Protocol
 --------
-- Train: normal transparent-mode recordings of the *training* wearers over all five tasks.
-- Test: *held-out* wearers, each task, with two labelled conflict episodes per recording,
+- Recording modes (``BenchConfig.train_mode`` for the training recordings, ``.mode`` for the
+  test and calibration recordings): ``"normative"`` (default: the robot assists along the
+  dataset's mean cycle, what the controller's w(s) and the HIL cost see in use) or
+  ``"transparent"`` (the protocol before; ``--mode transparent --train-mode transparent
+  --calibration none`` reproduces it).
+- Train: normal recordings of the *training* wearers over all five tasks.
+- Test: *held-out* wearers walking, with one labelled conflict episode per recording,
   for the scenarios asynchronisation, imbalance and holding (the simulator's conflict
   groups, each drawing one of its kinds per recording), at each severity.
+- Calibration (``BenchConfig.calibration``): ``"wearer"`` (default) divides every score of a
+  held-out wearer by its median over a separate normal walking recording of that wearer
+  (:meth:`VAEDetector.calibrate_wearer`; the baselines get the same), ``"none"`` uses the raw
+  score. ``auc`` is in the chosen calibration; ``variants`` holds both.
 - A window is positive when at least half of its samples are inside a conflict episode
   (:func:`exohil.learning.anomaly.window_labels`); AUC over all windows of the scenario.
 - Detectors: the VAE with inputs both / torque / encoder, and two baselines on the same windows
   (PCA reconstruction error, isolation forest); ``variants.residual_weighted``: the same VAEs
   scored with per-channel residual weights (``channel_weighting="residual"``);
-  ``variants.wearer_calibrated``: scores divided by the median score of a separate normal
-  walking recording of the same held-out wearer (per-wearer calibration, as the first
-  seconds of transparent walking of a new wearer allow online);
+  ``variants.uncalibrated`` / ``variants.wearer_calibrated``: raw scores / scores divided by
+  the median score of a separate normal walking recording of the same held-out wearer;
   ``variants.wearer_calibrated_two_sided``: ``|log(s / median)|``, which also flags windows
   reconstructed unusually *well* (a collapsed, low-energy gait). ``auc_per_wearer``: the
   medium-severity AUC of each held-out wearer alone.
@@ -22,7 +30,8 @@ Protocol
 
 JSON (:func:`run_benchmark`)::
 
-    {"benchmark": "anomaly", "source": ..., "auc": {SCENARIO: {"both", "torque", "encoder"}},
+    {"benchmark": "anomaly", "source": ..., "protocol": {"train_mode", "mode", "torque",
+     "calibration"}, "auc": {SCENARIO: {"both", "torque", "encoder"}},
      "auc_by_severity": {SCENARIO: {LEVEL: {"both", "torque", "encoder"}}},
      "baselines": {"pca": {SCENARIO: {...}}, "iforest": {SCENARIO: {...}}},
      "timings": {...}, "machine": {...}, "cases": [...], "config": {...}, "figures": [...]}
@@ -40,9 +49,10 @@ import numpy as np
 
 from exohil.data._containers import TASKS
 from exohil.errors import ParameterError
-from exohil.learning._anomaly_source import make_source, recording_seed
+from exohil.learning._anomaly_source import check_mode, make_source, recording_seed
 from exohil.learning.anomaly import (
     INPUTS,
+    TORQUE_SOURCES,
     IsolationForestDetector,
     PCADetector,
     VAEDetector,
@@ -55,9 +65,10 @@ from exohil.learning.anomaly import (
 
 SCENARIOS = ("asynchronisation", "imbalance", "holding")
 SEVERITIES = ("low", "medium", "high")
+CALIBRATIONS = ("none", "wearer")
 
-__all__ = ["BenchConfig", "QUICK", "FULL", "run_benchmark", "train_from_source",
-           "train_anomaly_model", "windows_of", "auc"]
+__all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "QUICK", "FULL", "run_benchmark",
+           "train_from_source", "train_anomaly_model", "windows_of", "auc"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +91,10 @@ class BenchConfig:
     timing_reps: int = 2000
     seed: int = 0
     source: str = "auto"
+    mode: str = "normative"
+    train_mode: str = "normative"
+    torque: str = "spring"
+    calibration: str = "wearer"
     extra: dict = field(default_factory=dict)
 
 
@@ -92,11 +107,20 @@ FULL = BenchConfig()
 
 def windows_of(rec: dict, spec: WindowSpec):
     """Windows (n, P, C), window labels (n,) and window end times (n,) of a recording."""
-    F = build_features(rec["tau_spring"], rec["q"], rec["phase"], spec)
+    if spec.uses_dob and rec.get("tau_hat") is None:
+        raise ParameterError(f"the layout uses the disturbance-observer torque but the "
+                             f"recording ({rec.get('source')}) has none: only the simulator's "
+                             "impedance modes log it. Fix: mode='normative' or torque='spring'")
+    F = build_features(rec["tau_spring"], rec["q"], rec["phase"], spec,
+                       tau_hat=rec.get("tau_hat"))
     X = make_windows(F, spec)
     y = window_labels(rec["label"], spec)
     t_end = np.asarray(rec["time_s"])[window_end_index(F.shape[0], spec)]
     return X, y, t_end
+
+
+def source_is_sim(rec: dict) -> bool:
+    return str(rec.get("source", "")).startswith("exohil.sim")
 
 
 def _channel_index(spec_both: WindowSpec, inputs: str) -> np.ndarray:
@@ -124,15 +148,16 @@ def _machine() -> dict:
 
 
 def train_from_source(source, wearers, *, spec: WindowSpec, seconds: float, epochs: int,
-                      seed: int, tasks=TASKS, progress=None, **vae_kw):
+                      seed: int, tasks=TASKS, progress=None, mode=None, **vae_kw):
     """Windows of normal recordings of ``wearers`` over ``tasks`` -> fitted VAEDetector.
 
-    Returns (detector, X) with X the training windows (n, P, C) in ``spec``'s layout.
+    ``mode``: recording mode (None: the source's). Returns (detector, X) with X the training
+    windows (n, P, C) in ``spec``'s layout.
     """
     Xs = []
     for w in wearers:
         for task in tasks:
-            rec = source.recording(w, task, seconds=seconds,
+            rec = source.recording(w, task, seconds=seconds, mode=mode,
                                    seed=recording_seed("train", w, task, seed))
             Xs.append(windows_of(rec, spec)[0])
             if progress is not None:
@@ -145,15 +170,21 @@ def train_from_source(source, wearers, *, spec: WindowSpec, seconds: float, epoc
 def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
                         stride_s: float = 0.1, feature_rate_hz: float = 50.0,
                         seconds: float = 40.0, epochs: int = 60, seed: int = 0,
-                        source: str = "auto", wearers=None, progress=None, **vae_kw):
-    """Train the conflict detector on normal transparent-mode recordings of a cohort.
+                        source: str = "auto", wearers=None, progress=None,
+                        mode: str = "normative", torque: str = "spring", **vae_kw):
+    """Train the conflict detector on normal recordings of a cohort.
 
-    Every wearer of ``dataset`` (or the ids in ``wearers``) is simulated in transparent mode
-    for ``seconds`` per task over all five tasks. Returns ``(detector, summary)``, summary a
-    JSON-ready dict (source, wearers, windows, channels, quantiles, losses, time).
+    Every wearer of ``dataset`` (or the ids in ``wearers``) is simulated in ``mode``
+    ("normative", the default since the assisted protocol: the normal data the controller
+    sees in use; or "transparent", the issue's original protocol) for ``seconds`` per task
+    over all five tasks. ``torque``: the torque channels (:data:`TORQUE_SOURCES`; "dob" needs
+    an impedance mode). Returns ``(detector, summary)``, summary a JSON-ready dict (source,
+    mode, wearers, windows, channels, quantiles, losses, time).
     """
     t0 = time.perf_counter()
-    src = make_source(source, n_wearers=len(dataset.wearer_ids), seed=seed, dataset=dataset)
+    check_mode(mode)
+    src = make_source(source, n_wearers=len(dataset.wearer_ids), seed=seed, dataset=dataset,
+                      mode=mode)
     ids = list(src.wearer_ids)
     if wearers is not None:
         missing = [w for w in wearers if w not in ids]
@@ -163,10 +194,11 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
     else:
         idx = list(range(len(ids)))
     spec = WindowSpec(window_s, stride_s, src.sample_rate_hz, feature_rate_hz, src.joints,
-                      inputs)
+                      inputs, torque)
     det, X = train_from_source(src, idx, spec=spec, seconds=seconds, epochs=epochs, seed=seed,
                                progress=progress, **vae_kw)
-    summary = {"source": src.name, "wearers": [ids[k] for k in idx], "tasks": list(TASKS),
+    summary = {"source": src.name, "mode": mode, "wearers": [ids[k] for k in idx],
+               "tasks": list(TASKS),
                "n_windows": int(X.shape[0]), "channels": list(spec.channels),
                "spec": spec.to_dict(),
                "normal_score_quantiles": {str(k): v for k, v in
@@ -236,15 +268,35 @@ def run_benchmark(config: BenchConfig = QUICK, out_dir=None, progress=None,
         torch.set_num_threads(torch_threads)
 
 
-def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
-    t_start = time.perf_counter()
+def check_config(cfg: BenchConfig) -> None:
+    """ParameterError for a configuration the benchmark cannot run."""
     for s in cfg.scenarios:
         if s not in SCENARIOS:
             raise ParameterError(f"unknown scenario {s!r}; use {SCENARIOS}")
     if "medium" not in cfg.severities:
         raise ParameterError("the severities must include 'medium' (the headline AUC)")
+    check_mode(cfg.mode)
+    check_mode(cfg.train_mode)
+    if cfg.torque not in TORQUE_SOURCES:
+        raise ParameterError(f"torque must be one of {TORQUE_SOURCES}, got {cfg.torque!r}")
+    if cfg.calibration not in CALIBRATIONS:
+        raise ParameterError(f"calibration must be one of {CALIBRATIONS}, "
+                             f"got {cfg.calibration!r}")
+    if cfg.torque != "spring" and "transparent" in (cfg.mode, cfg.train_mode):
+        raise ParameterError("the disturbance-observer torque (torque="
+                             f"{cfg.torque!r}) is only logged in an impedance mode; the "
+                             "transparent controller has no observer. Fix: mode and "
+                             "train_mode 'normative', or torque='spring'")
+
+
+def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
+    t_start = time.perf_counter()
+    check_config(cfg)
     source = make_source(cfg.source, n_wearers=cfg.n_train + cfg.n_test, seed=cfg.seed,
-                         dataset=dataset, warmup_s=cfg.warmup_s)
+                         dataset=dataset, warmup_s=cfg.warmup_s, mode=cfg.mode)
+    if cfg.torque != "spring" and not hasattr(source, "mode"):
+        raise ParameterError("the synthetic stand-in has no disturbance observer: use "
+                             "torque='spring' or the simulator")
     n_w = len(source.wearer_ids)
     n_train, n_test = cfg.n_train, cfg.n_test
     if n_w < n_train + n_test:
@@ -259,14 +311,14 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     adv = progress or (lambda n=1: None)
 
     spec_both = WindowSpec(cfg.window_s, cfg.stride_s, source.sample_rate_hz,
-                           cfg.feature_rate_hz, source.joints, "both")
+                           cfg.feature_rate_hz, source.joints, "both", cfg.torque)
 
     # --- training windows (both layout; single inputs are channel subsets) -------------
     t0 = time.perf_counter()
     Xtr = []
     for w in train_w:
         for task in TASKS:
-            rec = source.recording(w, task, seconds=cfg.seconds_train,
+            rec = source.recording(w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
                                    seed=recording_seed("train", w, task, cfg.seed))
             Xtr.append(windows_of(rec, spec_both)[0])
             adv(1)
@@ -275,7 +327,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
 
     # --- test windows --------------------------------------------------------------
     t0 = time.perf_counter()
-    test = {}        # (scenario, severity) -> (X, y, traces)
+    test = {}        # (scenario, severity) -> (X, y, trace, wearer of each window)
     for sc in cfg.scenarios:
         for sev in cfg.severities:
             Xs, ys, ws = [], [], []
@@ -283,7 +335,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
             for w in test_w:
                 for task in cfg.test_tasks:
                     rec = source.recording(w, task, conflict=sc, severity=sev,
-                                           seconds=cfg.seconds_test,
+                                           seconds=cfg.seconds_test, mode=cfg.mode,
                                            # no severity in the seed: one wearer meets the
                                            # same conflict kind at every severity
                                            seed=recording_seed("test", w, task, sc, cfg.seed))
@@ -292,14 +344,14 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                     ys.append(y)
                     ws.append(np.full(len(y), w))
                     if trace is None and task == "walking":
-                        trace = (rec, t_end, X)
+                        trace = (rec, t_end, X, w)
                     adv(1)
             test[sc, sev] = (np.concatenate(Xs), np.concatenate(ys), trace, np.concatenate(ws))
-    # per-wearer calibration: a separate normal walking recording of each held-out wearer,
-    # as the first minute of transparent walking of a new wearer would give online
+    # per-wearer calibration: a separate normal walking recording of each held-out wearer in
+    # the test mode, as the first seconds of a new wearer's session would give online
     Xcal = {}
     for w in test_w:
-        rec = source.recording(w, "walking", seconds=cfg.seconds_test,
+        rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
                                seed=recording_seed("calibration", w, cfg.seed))
         Xcal[w] = windows_of(rec, spec_both)[0]
         adv(1)
@@ -320,69 +372,98 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
             spec, n_estimators=cfg.iforest_trees, seed=cfg.seed).fit(X)
         adv(1)
 
-    auc_sev = {sc: {sev: {} for sev in cfg.severities} for sc in cfg.scenarios}
-    auc_w = {sc: {sev: {} for sev in cfg.severities} for sc in cfg.scenarios}
-    auc_cal = {sc: {sev: {} for sev in cfg.severities} for sc in cfg.scenarios}
-    auc_2s = {sc: {sev: {} for sev in cfg.severities} for sc in cfg.scenarios}
+    def table():
+        return {sc: {sev: {} for sev in cfg.severities} for sc in cfg.scenarios}
+    auc_raw, auc_cal, auc_2s, auc_w = table(), table(), table(), table()
     auc_pw = {sc: {} for sc in cfg.scenarios}
-    med = {inputs: {w: float(np.nanmedian(dets[inputs].score_samples(
-        Xcal[w][:, :, _channel_index(spec_both, inputs)]))) for w in test_w}
+    # each held-out wearer's median normal score (raw), per detector and input: the
+    # per-wearer calibration (VAEDetector.calibrate_wearer divides by the same median)
+    ch = {inputs: _channel_index(spec_both, inputs) for inputs in INPUTS}
+
+    def medians(d, inputs):
+        return {w: float(np.nanmedian(d.score_samples(Xcal[w][:, :, ch[inputs]])))
+                for w in test_w}
+    med = {inputs: medians(dets[inputs], inputs) for inputs in INPUTS}
+    base_med = {b: {inputs: medians(d[inputs], inputs) for inputs in INPUTS}
+                for b, d in base.items()}
+    # the residual-weighted score's own per-wearer medians
+    cw = {inputs: dets[inputs].channel_weights_for("residual") for inputs in INPUTS}
+    wmed = {inputs: {w: float(np.nanmedian((dets[inputs].channel_errors(
+        Xcal[w][:, :, ch[inputs]]) * cw[inputs]).mean(axis=1))) for w in test_w}
         for inputs in INPUTS}
-    base_auc = {b: {sc: {sev: {} for sev in cfg.severities} for sc in cfg.scenarios}
-                for b in base}
+    base_raw = {b: table() for b in base}
+    base_cal = {b: table() for b in base}
+    calibrated = cfg.calibration == "wearer"
     roc = {}
     from sklearn.metrics import roc_curve
     for (sc, sev), (X, y, _, wid) in test.items():
         for inputs in INPUTS:
-            idx = _channel_index(spec_both, inputs)
-            Xi = X[:, :, idx]
+            Xi = X[:, :, ch[inputs]]
             e = dets[inputs].channel_errors(Xi)
             s = e.mean(axis=1)                      # = score_samples (weighting "none")
-            auc_sev[sc][sev][inputs] = auc(s, y)
             scale = np.array([med[inputs][w] for w in wid])
+            auc_raw[sc][sev][inputs] = auc(s, y)
             auc_cal[sc][sev][inputs] = auc(s / scale, y)
             with np.errstate(divide="ignore", invalid="ignore"):
                 auc_2s[sc][sev][inputs] = auc(np.abs(np.log(s / scale)), y)
             if sev == "medium":
+                # one wearer alone: the calibration (a positive factor) does not change it
                 auc_pw[sc][inputs] = [auc(s[wid == w], y[wid == w]) for w in test_w]
-            auc_w[sc][sev][inputs] = auc(
-                (e * dets[inputs].channel_weights_for("residual")).mean(axis=1), y)
+            sw = (e * cw[inputs]).mean(axis=1)
+            if calibrated:
+                sw = sw / np.array([wmed[inputs][w] for w in wid])
+            auc_w[sc][sev][inputs] = auc(sw, y)
             if sev == "medium":
-                ok = np.isfinite(s)
+                head = s / scale if calibrated else s
+                ok = np.isfinite(head)
                 if y[ok].any() and not y[ok].all():
-                    fpr, tpr, _ = roc_curve(y[ok], s[ok])
+                    fpr, tpr, _ = roc_curve(y[ok], head[ok])
                     roc[sc, inputs] = (fpr, tpr)
             for b, d in base.items():
-                base_auc[b][sc][sev][inputs] = auc(d[inputs].score_samples(Xi), y)
+                sb = d[inputs].score_samples(Xi)
+                base_raw[b][sc][sev][inputs] = auc(sb, y)
+                bscale = np.array([base_med[b][inputs][w] for w in wid])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    base_cal[b][sc][sev][inputs] = auc(sb / bscale, y)
+    auc_sev = auc_cal if calibrated else auc_raw
+    base_auc = base_cal if calibrated else base_raw
 
     timings = _timing(dets["both"], Xtr[:1], cfg.timing_reps)
     if model_out is not None:
-        dets["both"].save(model_out)
+        dets["both"].save(model_out)         # uncalibrated: calibrate_wearer per new wearer
     timings.update({"train_vae_s": train_s, "simulate_train_s": t_sim_train,
                     "simulate_test_s": t_sim_test})
 
     figures = []
     if out_dir is not None:
-        figures = _figures(Path(out_dir), roc, test, dets, spec_both, cfg)
+        figures = _figures(Path(out_dir), roc, test, dets, spec_both, cfg,
+                           med["both"] if calibrated else None)
     timings["total_s"] = time.perf_counter() - t_start
 
     npw = timings["score_window_numpy_us"]["median"]
     thw = timings["score_window_torch_us"]["median"]
+
+    def medium(t):
+        return {sc: dict(t[sc]["medium"]) for sc in cfg.scenarios}
+    is_sim = hasattr(source, "mode")
     result = {
         "benchmark": "anomaly",
-        "source": source.name,
-        "auc": {sc: dict(auc_sev[sc]["medium"]) for sc in cfg.scenarios},
+        "source": (f"exohil.sim (train: {cfg.train_mode} mode, test: {cfg.mode} mode)"
+                   if is_sim else source.name),
+        "protocol": {"train_mode": cfg.train_mode if is_sim else None,
+                     "mode": cfg.mode if is_sim else None, "torque": cfg.torque,
+                     "calibration": cfg.calibration},
+        "auc": medium(auc_sev),
         "auc_by_severity": auc_sev,
-        "baselines": {b: {sc: dict(v[sc]["medium"]) for sc in cfg.scenarios}
-                      for b, v in base_auc.items()},
+        "baselines": {b: medium(v) for b, v in base_auc.items()},
         "baselines_by_severity": base_auc,
-        "variants": {"residual_weighted": {sc: dict(auc_w[sc]["medium"])
-                                           for sc in cfg.scenarios},
-                     "wearer_calibrated": {sc: dict(auc_cal[sc]["medium"])
-                                           for sc in cfg.scenarios},
-                     "wearer_calibrated_two_sided": {sc: dict(auc_2s[sc]["medium"])
-                                                     for sc in cfg.scenarios}},
-        "variants_by_severity": {"residual_weighted": auc_w, "wearer_calibrated": auc_cal,
+        "baselines_uncalibrated": {b: medium(v) for b, v in base_raw.items()},
+        "variants": {"uncalibrated": medium(auc_raw),
+                     "wearer_calibrated": medium(auc_cal),
+                     "residual_weighted": medium(auc_w),
+                     "wearer_calibrated_two_sided": medium(auc_2s)},
+        "variants_by_severity": {"uncalibrated": auc_raw, "wearer_calibrated": auc_cal,
+                                 "residual_weighted": auc_w,
                                  "wearer_calibrated_two_sided": auc_2s},
         "auc_per_wearer": auc_pw,
         "normal_score_quantiles": {inp: {str(k): v for k, v in
@@ -390,7 +471,8 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                                    for inp, d in dets.items()},
         "n_windows": {"train": int(Xtr.shape[0]),
                       "test": {f"{sc}/{sev}": [int(len(y)), int(np.sum(y))]
-                               for (sc, sev), (_, y, _, _) in test.items()}},
+                               for (sc, sev), (_, y, _, _) in test.items()},
+                      "calibration_per_wearer": int(min(len(v) for v in Xcal.values()))},
         "timings": timings,
         "machine": _machine(),
         "cases": [{"name": "score_window", "metric": "median", "unit": "us", "value": npw,
@@ -406,7 +488,8 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     return result
 
 
-def _figures(out: Path, roc, test, dets, spec_both, cfg) -> list[Path]:
+def _figures(out: Path, roc, test, dets, spec_both, cfg, med=None) -> list[Path]:
+    """ROC and trace figures; ``med`` ({wearer: median normal score}) calibrates the trace."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -437,14 +520,18 @@ def _figures(out: Path, roc, test, dets, spec_both, cfg) -> list[Path]:
         trace = test[sc, "medium"][2]
         if trace is None:
             continue
-        rec = trace[0]
+        rec, w = trace[0], trace[3]
         det = dets["both"]
+        scale = 1.0 if med is None else 1.0 / med[w]
+        th = rec.get("tau_hat")
+        if th is None:
+            th = rec["tau_spring"]            # not read by a spring-torque model
         scorer = StreamingScorer(det, 1.0 / det.spec.sample_rate_hz, joints=rec["joints"])
         ts, ss = [], []
         for k in range(rec["time_s"].size):
-            if scorer.push(rec["tau_spring"][k], rec["q"][k], rec["phase"][k]):
+            if scorer.push(rec["tau_spring"][k], rec["q"][k], rec["phase"][k], th[k]):
                 ts.append(rec["time_s"][k])
-                ss.append(scorer.score)
+                ss.append(scorer.score * scale)
         fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
         lab = rec["label"]
         for a in ax:
@@ -453,11 +540,18 @@ def _figures(out: Path, roc, test, dets, spec_both, cfg) -> list[Path]:
         ax[0].plot(rec["time_s"], rec["tau_spring"][:, 0], lw=0.7, label="tau_spring knee_l")
         ax[0].set_ylabel("N*m")
         ax[0].legend(loc="upper right", fontsize=8)
-        ax[1].plot(ts, ss, lw=1.0, label="score s (both)")
-        ax[1].axhline(det.threshold_, color="k", ls="--", lw=0.8, label="normal q99")
-        ax[1].set(xlabel="time (s)", ylabel="s")
+        if med is None:
+            ax[1].plot(ts, ss, lw=1.0, label="score s (both)")
+            ax[1].axhline(det.threshold_, color="k", ls="--", lw=0.8, label="normal q99")
+            ax[1].set(xlabel="time (s)", ylabel="s")
+        else:
+            ax[1].plot(ts, ss, lw=1.0, label="s / wearer's normal median (both)")
+            ax[1].axhline(1.0, color="k", ls="--", lw=0.8, label="wearer's normal median")
+            ax[1].set(xlabel="time (s)", ylabel="calibrated s")
         ax[1].legend(loc="upper right", fontsize=8)
-        ax[0].set_title(f"anomaly score during {sc} (medium), held-out wearer, walking")
+        mode = cfg.mode if source_is_sim(rec) else "stand-in"
+        ax[0].set_title(f"anomaly score during {sc} (medium), held-out wearer walking "
+                        f"({mode})")
         fig.tight_layout()
         p = out / f"anomaly_trace_{sc}.png"
         fig.savefig(p, dpi=120)
