@@ -110,3 +110,56 @@ def test_step_equals_the_recorded_numpy_step(name):
     scale = max(1.0, float(np.max(np.abs(ref[f"{name}__u"]))))
     np.testing.assert_allclose(U, ref[f"{name}__u"], rtol=0, atol=1e-12 * scale)
     np.testing.assert_allclose(TH, ref[f"{name}__tau_hat"], rtol=0, atol=1e-12 * scale)
+
+
+def test_interpreted_kernels_equal_the_compiled_ones(monkeypatch):
+    """Without numba the same kernel functions run as plain Python: their commands must be
+    the compiled ones (the fallback is the same code, not a second implementation)."""
+    from exohil.control import _kernels
+    if not _kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed: the kernels already run interpreted")
+    U, TH, F = run_scenario("events")
+    for name in ("estimate", "law_step", "dob_update", "kalman_update",
+                 "filtered_derivative_update", "fourier_cycle", "ref_is_finite"):
+        monkeypatch.setattr(_kernels, name, getattr(_kernels, name).py_func)
+    U2, TH2, F2 = run_scenario("events")
+    np.testing.assert_array_equal(F2, F)
+    np.testing.assert_allclose(U2, U, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(TH2, TH, rtol=0, atol=1e-11)
+
+
+def test_compiled_tick_with_cycle_reference_is_allocation_free():
+    """The benchmark's configuration (4 joints, Fourier cycle reference, default gains):
+    after warm-up, 2000 ticks allocate nothing that stays, and peak < 2 kB."""
+    dyn = TwoLinkLeg(legs=2)
+    cyc = np.tile(gait_cycle(np.linspace(0, 2 * np.pi, 200, endpoint=False)), (1, 2))
+    ctl = build_controller("normative", dyn, {"K": 635.0, "B": 0.1}, reference=cyc,
+                           cycle_period_s=1.1, follow_heel_strikes=True)
+    t, q, tau = _frames(4, seed=3)
+    frame = SensorFrame.zeros(4)
+    frame.q[:] = q[0]
+    ctl.reset(frame)
+    out = np.zeros(4)
+
+    def tick(k):
+        i = k % N_TICKS
+        frame.t_s = (k + 1) * 1e-3
+        frame.q[:] = q[i]
+        frame.tau_spring[:] = tau[i]
+        frame.heel_strike[0] = (k % 1100) == 0
+        ctl.step(frame, 1e-3, out)
+
+    for k in range(300):
+        tick(k)
+    tracemalloc.start()
+    try:
+        base, _ = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        for k in range(300, 2300):
+            tick(k)
+        cur, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert cur - base < 512
+    assert peak - base < 2048
+    assert np.all(np.isfinite(out))

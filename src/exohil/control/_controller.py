@@ -20,7 +20,8 @@ import math
 
 import numpy as np
 
-from exohil.control._filters import FilteredDerivative, KinematicKalman
+from exohil.control import _kernels as K
+from exohil.control._filters import KinematicKalman
 from exohil.control._observer import DisturbanceObserver
 from exohil.control._params import MODES, ControllerParams, SEASpec, sea_spec
 from exohil.control._references import ConstantReference, CycleReference, Reference
@@ -130,11 +131,20 @@ class ImpedanceController(Controller):
         self.n = n = dynamics.n
         self.params = p
         self.sea: SEASpec = sea_spec(sea, n)
-        self.Cd = p.diag("C_d", n)
+        # packed buffers of the compiled tick (exohil.control._kernels): per-joint vectors V,
+        # per-joint state W, scalars P; the attributes below are views of their rows
+        self._V = V = np.zeros((K.N_V, n))
+        self._W = W = np.zeros((K.N_W, n))
+        self._P = P = np.zeros(K.N_P)
+        self.Cd = V[K.V_CD]
+        self.Cd[:] = p.diag("C_d", n)
         self.Kd = p.diag("K_d", n)
-        self.Kz = p.diag("K_z", n)
-        self.Kv = p.kv_vector(self.sea)
-        self.lam = self.Kd / self.Cd
+        self.Kz = V[K.V_KZ]
+        self.Kz[:] = p.diag("K_z", n)
+        self.Kv = V[K.V_KV]
+        self.Kv[:] = p.kv_vector(self.sea)
+        self.lam = V[K.V_LAM]
+        np.divide(self.Kd, self.Cd, out=self.lam)
         if actuated is None:
             act = np.ones(n, dtype=bool)
         else:
@@ -146,21 +156,31 @@ class ImpedanceController(Controller):
             act = np.array([j in names for j in dynamics.joints])
         self.actuated = tuple(j for j, a in zip(dynamics.joints, act, strict=True) if a)
         self._all_act = bool(act.all())
-        self._act = act.astype(float)
-        self._pas = 1.0 - self._act
+        self._act = V[K.V_ACT]
+        self._act[:] = act
+        self._pas = V[K.V_PAS]
+        np.subtract(1.0, self._act, out=self._pas)
         self._inv_w_nom = 1.0 / p.weight.w_nominal
         self._w_dm = (p.weight.w_nominal if p.w_min_derivative is None
                       else float(p.w_min_derivative))
-        self.Bv = self.sea.B.copy()
+        self.Bv = V[K.V_B]
+        self.Bv[:] = self.sea.B
         s = p.safety
-        self.umax = (self.sea.torque_limit.copy() if s.torque_limit is None
-                     else np.full(n, float(s.torque_limit)))
+        self.umax = V[K.V_UMAX]
+        self.umax[:] = (self.sea.torque_limit if s.torque_limit is None
+                        else np.full(n, float(s.torque_limit)))
         self.qd_limit = float(np.min(self.sea.speed_limit) * s.speed_limit_factor
                               if s.speed_limit is None else s.speed_limit)
-        self.q_min = np.broadcast_to(np.asarray(dynamics.q_min, float), (n,)).copy()
-        self.q_max = np.broadcast_to(np.asarray(dynamics.q_max, float), (n,)).copy()
-        self._q_lo = self.q_min - s.joint_margin_rad
-        self._q_hi = self.q_max + s.joint_margin_rad
+        self.q_min = V[K.V_QMIN]
+        self.q_min[:] = np.broadcast_to(np.asarray(dynamics.q_min, float), (n,))
+        self.q_max = V[K.V_QMAX]
+        self.q_max[:] = np.broadcast_to(np.asarray(dynamics.q_max, float), (n,))
+        self._q_lo = V[K.V_QLO]
+        np.subtract(self.q_min, s.joint_margin_rad, out=self._q_lo)
+        self._q_hi = V[K.V_QHI]
+        np.add(self.q_max, s.joint_margin_rad, out=self._q_hi)
+        self._K_inv = V[K.V_KINV]
+        np.divide(1.0, self.sea.K, out=self._K_inv)
         # estimators
         # one Kalman bank, channels: [q for the law | q for the DOB | spring deflection]
         res_q = resolution_rad(p.encoder_lines)
@@ -174,37 +194,38 @@ class ImpedanceController(Controller):
         self.q_hat, self.qd_hat, self.qdd_hat = X[0, :n], X[1, :n], X[2, :n]
         self._q_dob, self._qd_dob = X[0, n:2 * n], X[1, n:2 * n]
         self._defl_hat, self._defl_rate = X[0, 2 * n:], X[1, 2 * n:]
-        # the law's angle/velocity, predicted over the known latency
+        # the law's angle/velocity, predicted over the known latency (copies when 0)
         self._L = float(p.latency_s)
-        self._ql = np.zeros(n) if self._L > 0 else self.q_hat
-        self._vl = np.zeros(n) if self._L > 0 else self.qd_hat
+        self._ql, self._vl = W[K.W_QL], W[K.W_VL]
         self.dob = DisturbanceObserver(dynamics, beta=p.beta, gain=p.dob_gain)
-        self.dm = FilteredDerivative(n, p.deriv_T_s)
-        self.du = FilteredDerivative(n, p.uf_rate_T_s)     # d/dt (u_s / K) for eq. uf
-        self._K_inv = 1.0 / self.sea.K
         # buffers
         self._ref = np.zeros((3, n))
         self.q_d, self.qd_d, self.qdd_d = self._ref[0], self._ref[1], self._ref[2]
-        self.z = np.zeros(n)
-        self.qd_r = np.zeros(n)
-        self.qdd_r = np.zeros(n)
-        self._m = np.zeros(n)
-        self._u = np.zeros(n)
-        self._u_last = np.zeros(n)
-        self._u_off = np.zeros(n)
-        self._t1 = np.zeros(n)
-        self._dd_lp = np.zeros(n)   # low-passed deflection rate (uf_highpass_rad_s)
-        self._hp_dt = -1.0
-        self._hp_a = 0.0
-        self._t2 = np.zeros(n)
+        self.z, self.qd_r, self.qdd_r = W[K.W_Z], W[K.W_QDR], W[K.W_QDDR]
+        self._m, self._u = W[K.W_M], W[K.W_U]
+        self._u_last, self._u_off = W[K.W_ULAST], W[K.W_UOFF]
+        self._dd_lp = W[K.W_DDLP]   # low-passed deflection rate (uf_highpass_rad_s)
         self._defl = np.zeros(n)
-        self._b1 = np.zeros(n, dtype=bool)
         self._MB = np.zeros((n, n))
-        self._MB_diag = self._MB.reshape(-1)[:: n + 1]      # writable view of the diagonal
-        self._ones = np.ones(n)
-        self._mones = -np.ones(n)
-        self._ones3 = np.ones(3 * n)
         self.tau_hat = self.dob.tau_hat
+        # scalars of the compiled law
+        P[K.P_L] = self._L
+        P[K.P_QDLIM] = self.qd_limit
+        P[K.P_ALL_ACT] = float(self._all_act)
+        P[K.P_SCALE_KZ] = float(p.scale_K_z_with_w)
+        P[K.P_INV_WNOM] = self._inv_w_nom
+        P[K.P_KG] = p.k_g
+        P[K.P_PHIZ] = p.phi_z
+        P[K.P_RATE_TERM] = float(p.qdd_r_rate_term)
+        P[K.P_KT] = p.transparent_gain
+        P[K.P_AFF] = p.transparent_accel_ff
+        P[K.P_UF_FF] = p.uf_rate_ff
+        P[K.P_HP_ON] = float(p.uf_highpass_rad_s > 0)
+        P[K.P_DAMP] = p.motor_damping
+        P[K.P_WALL_K] = s.wall_stiffness
+        P[K.P_WALL_D] = s.wall_damping
+        P[K.P_SWITCH_S] = p.switch_s
+        self._coef_dt = -1.0
         # state
         self.reference = reference
         self._req_mode = _MODE_CODE[check_mode(mode)]
@@ -213,6 +234,7 @@ class ImpedanceController(Controller):
         self.fault = 0
         self.n_saturated = 0
         self.score_raw = 0.0
+        self._w_score = weight_scalar(p.score_scaling.apply_scalar(0.0), p.weight)
         self.w = p.weight.w_nominal
         self._pending = True
         self._ramp_t = 0.0
@@ -221,6 +243,33 @@ class ImpedanceController(Controller):
         self._started = False
         self._w_dt = -1.0
         self._w_a = 1.0
+
+    # bumpless-transfer state lives in the compiled law's scalars
+    @property
+    def _pending(self) -> bool:
+        return self._P[K.P_PENDING] != 0.0
+
+    @_pending.setter
+    def _pending(self, v: bool) -> None:
+        self._P[K.P_PENDING] = 1.0 if v else 0.0
+
+    @property
+    def _ramp_t(self) -> float:
+        return float(self._P[K.P_RAMP_T])
+
+    @_ramp_t.setter
+    def _ramp_t(self, v: float) -> None:
+        self._P[K.P_RAMP_T] = v
+
+    def _set_coefficients(self, dt: float) -> None:
+        """dt-dependent coefficients of the filters (fixed-rate loops: once)."""
+        p = self.params
+        P = self._P
+        P[K.P_DT_DM_A] = 1.0 - math.exp(-dt / p.deriv_T_s)
+        P[K.P_DU_A] = 1.0 - math.exp(-dt / p.uf_rate_T_s)
+        P[K.P_HP_A] = (1.0 - math.exp(-dt * p.uf_highpass_rad_s)
+                       if p.uf_highpass_rad_s > 0 else 0.0)
+        self._coef_dt = dt
 
     # ------------------------------------------------------------------ configuration
     def _check_reference(self, mode: int, ref) -> None:
@@ -268,6 +317,8 @@ class ImpedanceController(Controller):
     def set_score(self, s_raw: float) -> None:
         """The detector's latest raw anomaly score (mapped by ``params.score_scaling``)."""
         self.score_raw = float(s_raw)
+        self._w_score = weight_scalar(self.params.score_scaling.apply_scalar(self.score_raw),
+                                      self.params.weight)
 
     def clear_faults(self) -> None:
         """Unlatch faults and return to the requested mode (bumpless)."""
@@ -299,10 +350,10 @@ class ImpedanceController(Controller):
         m[2 * self.n:] = self._defl
         self.kf.reset(m)
         self.dob.reset(q0, self.qd_hat)
-        self.dm.reset(np.zeros(self.n))
-        self.du.reset(np.zeros(self.n))
-        self._du_started = False
-        self._dd_lp[:] = 0.0
+        W = self._W
+        for row in (K.W_DMXF, K.W_DMV, K.W_DUXF, K.W_DUV, K.W_DDLP):
+            W[row] = 0.0
+        self._P[K.P_DU_STARTED] = 0.0
         if self.reference is not None:
             self.reference.reset(frame)
         self.w = (self.params.fixed_w if self._req_mode == _FIXED
@@ -350,53 +401,43 @@ class ImpedanceController(Controller):
                 return self._hold(out, dt, True)
             return self._hold(out, dt, False)
         self._stale_t = 0.0
-        q, tau_s = frame.q, frame.tau_spring
-        if q.shape != self._ones.shape or tau_s.shape != q.shape or frame.theta.shape != q.shape:
+        q, tau_s, theta = frame.q, frame.tau_spring, frame.theta
+        n = self.n
+        if q.shape != (n,) or tau_s.shape != (n,) or theta.shape != (n,):
             self._fault(FAULT_INVALID)
             return self._hold(out, dt, True)
-        # dot products with ones: NaN/inf/overflow propagate; no reduction buffers
-        chk = (np.dot(self._ones, q) + np.dot(self._ones, tau_s)
-               + np.dot(self._ones, frame.theta))
-        if not frame.valid or not (chk - chk == 0.0):
+        if not frame.valid:
+            self._fault(FAULT_INVALID)
+            return self._hold(out, dt, True)
+        if q.dtype != np.float64 or tau_s.dtype != np.float64 or theta.dtype != np.float64:
+            # the compiled tick takes float64 (a copy: allocates, only for such frames)
+            q, tau_s, theta = (np.ascontiguousarray(x, dtype=np.float64)
+                               for x in (q, tau_s, theta))
+        p = self.params
+        P = self._P
+        if dt != self._coef_dt:
+            self._set_coefficients(dt)
+        kf = self.kf
+        if dt != kf._dt:
+            kf._set_dt(dt)
+        # ---- 2. estimators (+ speed / range checks): NaN/inf/overflow -> invalid frame
+        code = K.estimate(q, theta, tau_s, kf._X, kf._Xp, kf._F, kf._k, self._meas,
+                          self._V, self._W, P)
+        if code < 0:
             self._fault(FAULT_INVALID)
             return self._hold(out, dt, True)
         self._t_last = t_s
-        p = self.params
-        t1, t2 = self._t1, self._t2
-        # ---- 2. estimators
-        n = self.n
-        meas = self._meas
-        meas[:n] = q
-        meas[n:2 * n] = q
-        np.multiply(tau_s, self._K_inv, out=meas[2 * n:])
-        self.kf.step(meas, dt)
-        dd = self._defl_rate                                    # dd = theta_dot - q_dot
-        if self._L > 0:
-            L = self._L
-            np.multiply(self.qdd_hat, L, out=t1)
-            np.add(self.qd_hat, t1, out=self._vl)
-            t1 *= 0.5 * L
-            t1 += self.qd_hat
-            t1 *= L
-            np.add(self.q_hat, t1, out=self._ql)
-        qh, vh = self._ql, self._vl
-        # ---- safety: speed and range (on the estimates)
-        np.abs(vh, out=t1)
-        if np.count_nonzero(np.greater(t1, self.qd_limit, out=self._b1)):
+        if code & FAULT_SPEED:
             self._fault(FAULT_SPEED)
-        if np.count_nonzero(np.less(qh, self._q_lo, out=self._b1)) or np.count_nonzero(
-                np.greater(qh, self._q_hi, out=self._b1)):
+        if code & FAULT_JOINT:
             self._fault(FAULT_JOINT)
-        tau_hat = self.dob.step(self._q_dob, self._qd_dob, tau_s, dt)
-        M, C, g = self.dob._M, self.dob._C, self.dob._g
+        dob = self.dob
+        tau_hat = dob.step(self._q_dob, self._qd_dob, tau_s, dt)
         # ---- 3. weight
         if dt != self._w_dt:
             self._w_dt = dt
             self._w_a = 1.0 - math.exp(-dt / p.w_tau_s) if p.w_tau_s > 0 else 1.0
-        if self._req_mode == _FIXED:
-            w_t = p.fixed_w
-        else:
-            w_t = weight_scalar(p.score_scaling.apply_scalar(self.score_raw), p.weight)
+        w_t = p.fixed_w if self._req_mode == _FIXED else self._w_score
         self.w += self._w_a * (w_t - self.w)
         w = self.w if self.w > p.weight.w_floor else p.weight.w_floor
         # ---- 4. reference
@@ -404,147 +445,26 @@ class ImpedanceController(Controller):
         if self.reference is not None:
             try:
                 self.reference.evaluate(frame, dt, ref)
-                chk = np.dot(self._ones3, ref.reshape(-1))
+                ok = K.ref_is_finite(ref)
             except (ValueError, ArithmeticError):   # a generator refusing its input
-                chk = math.nan
-            if not (chk - chk == 0.0):
+                ok = False
+            if not ok:
                 self._fault(FAULT_REFERENCE)
-                ref[0] = qh
+                ref[0] = self._ql
                 ref[1:] = 0.0
         else:
-            ref[0] = qh
+            ref[0] = self._ql
             ref[1:] = 0.0
-        # ---- 5. impedance vector and reference velocity/acceleration (eq. vectorz)
-        m = self._m
-        np.divide(tau_hat, self.Cd, out=m)
-        wd = w if w > self._w_dm else self._w_dm
-        m *= 1.0 / wd
-        dm = self.dm.step(m, dt)             # d/dt [tau_hat / (max(w, w_min_derivative) C_d)]
-        m *= wd / w
-        qd_r, qdd_r, z, u = self.qd_r, self.qdd_r, self.z, self._u
-        np.subtract(qh, self.q_d, out=t1)
-        t1 *= self.lam
-        np.subtract(self.qd_d, t1, out=qd_r)
-        qd_r += m
-        np.subtract(vh, self.qd_d, out=t1)
-        t1 *= self.lam
-        np.subtract(self.qdd_d, t1, out=qdd_r)
-        if p.qdd_r_rate_term:
-            qdd_r += dm
-        if not self._all_act:
-            # unactuated joints (no SEA): follow their measured motion, z = 0 there, so the
-            # coupling terms of the actuated rows use the actual motion
-            qd_r *= self._act
-            np.multiply(vh, self._pas, out=t1)
-            qd_r += t1
-            qdd_r *= self._act
-            np.multiply(self.qdd_hat, self._pas, out=t1)
-            qdd_r += t1
-        np.subtract(vh, qd_r, out=z)
-        MB = self._MB
-        if self._active != _TRANSPARENT:
-            # eq. slow_controller
-            np.multiply(self.Kz, z, out=u)
-            if p.scale_K_z_with_w:
-                u *= w * self._inv_w_nom
-            u += tau_hat
-            np.negative(u, out=u)
-            if p.k_g > 0:
-                if p.phi_z > 0:
-                    np.multiply(z, 1.0 / p.phi_z, out=t1)
-                    np.minimum(t1, self._ones, out=t1)
-                    np.maximum(t1, self._mones, out=t1)
-                else:
-                    np.sign(z, out=t1)
-                t1 *= p.k_g
-                u -= t1
-            MB[...] = M
-            self._MB_diag += self.Bv
-            np.dot(MB, qdd_r, out=t1)
-            u += t1
-            np.dot(C, qd_r, out=t1)
-            u += t1
-            u += g
-        else:
-            np.dot(C, vh, out=u)
-            u += g
-            np.multiply(tau_hat, p.transparent_gain, out=t1)
-            u += t1
-            if p.transparent_accel_ff > 0:
-                MB[...] = M
-                self._MB_diag += self.Bv
-                np.dot(MB, self.qdd_hat, out=t1)
-                t1 *= p.transparent_accel_ff
-                u += t1
-        # eq. uf: fast term on the spring-deflection rate (relative to the slow manifold's
-        # rate d/dt(u_s)/K when uf_rate_ff)
-        if p.uf_rate_ff:
-            np.multiply(u, self._K_inv, out=t2)
-            if not self._du_started:
-                self.du.reset(t2)
-                self._du_started = True
-            r = self.du.step(t2, dt)
-            np.multiply(r, p.uf_rate_ff, out=t1)
-            np.subtract(dd, t1, out=t1)
-            t1 *= self.Kv
-        elif p.uf_highpass_rad_s > 0:
-            # eq. uf on the high-passed deflection rate (departure): dd - LP(dd)
-            if dt != self._hp_dt:
-                self._hp_dt = dt
-                self._hp_a = 1.0 - math.exp(-dt * p.uf_highpass_rad_s)
-            np.subtract(dd, self._dd_lp, out=t1)
-            t1 *= self._hp_a
-            self._dd_lp += t1
-            np.subtract(dd, self._dd_lp, out=t1)
-            t1 *= self.Kv
-        else:
-            np.multiply(self.Kv, dd, out=t1)
-        u -= t1
-        if p.motor_damping > 0:
-            np.add(vh, dd, out=t1)           # theta_dot estimate
-            t1 *= p.motor_damping
-            u += t1
-        # joint-limit wall (all modes)
-        s = p.safety
-        if (s.wall_stiffness > 0 or s.wall_damping > 0) and (
-                np.count_nonzero(np.greater(qh, self.q_max, out=self._b1))
-                or np.count_nonzero(np.less(qh, self.q_min, out=self._b1))):
-            np.subtract(qh, self.q_max, out=t1)
-            np.maximum(t1, 0.0, out=t1)
-            np.subtract(qh, self.q_min, out=t2)
-            np.minimum(t2, 0.0, out=t2)
-            t1 += t2
-            np.not_equal(t1, 0.0, out=self._b1)
-            np.multiply(vh, self._b1, out=t2)     # damping only while beyond the range
-            t1 *= s.wall_stiffness
-            t2 *= s.wall_damping
-            t1 += t2
-            u -= t1
-        if not self._all_act:
-            u *= self._act                   # no torque on joints without an SEA
-        # ---- 6. bumpless transfer
-        if self._pending:
-            np.subtract(self._u_last, u, out=self._u_off)
-            self._ramp_t = 0.0
-            self._pending = False
-        if self._ramp_t < p.switch_s:
-            x = self._ramp_t / p.switch_s
-            self._ramp_t += dt
-            np.multiply(self._u_off, 1.0 - x * x * (3.0 - 2.0 * x), out=t1)
-            u += t1
-        # ---- 7. output guard
-        chk = np.dot(self._ones, u)
-        if not (chk - chk == 0.0):
+        # ---- 5-7. eq. vectorz, the mode's law, eq. uf, wall, bumpless, output guard
+        P[K.P_W] = w
+        P[K.P_WD] = w if w > self._w_dm else self._w_dm
+        P[K.P_ACTIVE_TR] = 1.0 if self._active == _TRANSPARENT else 0.0
+        if K.law_step(dob._M, dob._C, dob._g, tau_hat, kf._X, ref, self._MB, self._V,
+                      self._W, P, dt, out):
             self._fault(FAULT_OUTPUT)
             return self._hold(out, dt, True)
-        np.abs(u, out=t1)
-        if np.count_nonzero(np.greater(t1, self.umax, out=self._b1)):
+        if P[K.P_SATURATED] != 0.0:
             self.n_saturated += 1
-            np.negative(self.umax, out=t2)
-            np.minimum(u, self.umax, out=u)
-            np.maximum(u, t2, out=u)
-        self._u_last[:] = u
-        out[:] = u
         return out
 
 

@@ -24,6 +24,7 @@ import math
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from exohil.control import _kernels as _K
 from exohil.errors import ParameterError
 
 
@@ -115,11 +116,8 @@ class KinematicKalman:
         """Fuse one angle measurement (n,); returns ``vel`` (the buffer)."""
         if dt != self._dt:
             self._set_dt(dt)
-        Xp, e = self._Xp, self._e
-        np.dot(self._F, self._X, out=Xp)        # predict
-        np.subtract(meas, Xp[0], out=e[0])      # innovation
-        np.multiply(self._k, e, out=self._KE)   # gains (3, n) x innovation (1, n)
-        np.add(Xp, self._KE, out=self._X)
+        # predict X = F X, correct with the gains times the innovation (compiled)
+        _K.kalman_update(self._F, self._k, self._X, self._Xp, meas)
         return self.vel
 
 
@@ -160,8 +158,5 @@ class FilteredDerivative:
             self._a = 1.0 - math.exp(-dt / self.T_s)
         # low-passed state follows x; the derivative is its slope over the tick
         # (continuous: (x - x_f) / T; this discrete form is exact for a ramp)
-        np.subtract(x, self._xf, out=self.value)
-        self.value *= self._a
-        self._xf += self.value
-        self.value *= 1.0 / dt
+        _K.filtered_derivative_update(x, self._xf, self.value, self._a, dt)
         return self.value

@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import lapack
 
+from exohil.control import _kernels as _K
 from exohil.dynamics import Dynamics
 from exohil.errors import ParameterError
 
@@ -91,10 +91,11 @@ class DisturbanceObserver:
     Discretisation (documented choice; the paper is continuous): one implicit-Euler step per
     tick with ``q, qd, tau_spring`` held. With ``y = A^{-1} eta`` it reads
     ``(M + dt A^{-1}) eta+ = M eta - dt b``, ``b = tau_spring - C qd - g + A^{-1} qd``, a
-    symmetric positive-definite system solved in place by LAPACK ``dposv`` (no inverse of
-    ``M``). It is stable for every ``beta`` and ``dt`` (explicit Euler diverges once
-    ``dt a / lambda_min(M) > 2``, which the light knee link reaches near beta = 200 at 1 kHz)
-    and exact in steady state.
+    symmetric positive-definite system solved in place by a Cholesky factorisation (no
+    inverse of ``M``; compiled, :func:`exohil.control._kernels.dob_update`; a matrix that is
+    not positive definite leaves ``eta`` unchanged for the tick). It is stable for every
+    ``beta`` and ``dt`` (explicit Euler diverges once ``dt a / lambda_min(M) > 2``, which the
+    light knee link reaches near beta = 200 at 1 kHz) and exact in steady state.
 
     Parameters
     ----------
@@ -127,16 +128,17 @@ class DisturbanceObserver:
         else:
             raise ParameterError(f"DOB gain must be 'paper' or 'per_joint', got {gain!r}")
         self.gain = gain
-        self.eta = np.zeros(n)
-        self.tau_hat = np.zeros(n)
+        # packed buffers of the compiled update (rows a, eta, tau_hat, scratch b, r, t)
+        a = self.a
+        self._W = np.zeros((_K.N_D, n))
+        self._W[_K.D_A] = a
+        self.a = self._W[_K.D_A]
+        self.eta = self._W[_K.D_ETA]
+        self.tau_hat = self._W[_K.D_TAU]
         self._M = np.zeros((n, n))
-        self._S = np.zeros((n, n))      # system matrix, symmetric; passed as .T (F-order)
+        self._S = np.zeros((n, n))
         self._C = np.zeros((n, n))
         self._g = np.zeros(n)
-        self._b = np.zeros(n)
-        self._r = np.zeros(n)
-        self._t = np.zeros(n)
-        self._S_diag = self._S.reshape(-1)[:: n + 1]       # writable view of the diagonal
 
     def reset(self, q: np.ndarray, qd: np.ndarray, tau_e0: np.ndarray | None = None) -> None:
         """Start with estimate ``tau_e0`` (default 0) at state ``q, qd``."""
@@ -154,29 +156,9 @@ class DisturbanceObserver:
 
         Shapes: ``q, qd, tau_spring`` (n,). Unchecked (hot path).
         """
-        d, a = self.dyn, self.a
+        d = self.dyn
         M = d.M(q, out=self._M)
         C = d.C(q, qd, out=self._C)
         g = d.g(q, out=self._g)
-        b, r, t = self._b, self._r, self._t
-        # b = tau_spring - C qd - g + A^{-1} qd
-        np.dot(C, qd, out=b)
-        np.subtract(tau_spring, b, out=b)
-        b -= g
-        np.multiply(qd, a, out=t)       # t = p
-        b += t
-        # r = M eta - dt b
-        np.dot(M, self.eta, out=r)
-        b *= dt
-        r -= b
-        S = self._S
-        S[...] = M
-        np.multiply(a, dt, out=b)
-        self._S_diag += b
-        _, _, info = lapack.dposv(S.T, r, lower=1, overwrite_a=1, overwrite_b=1)
-        if info == 0:
-            self.eta[:] = r
-        # tau_hat = A^{-1} eta + p
-        np.multiply(self.eta, a, out=self.tau_hat)
-        self.tau_hat += t
+        _K.dob_update(M, C, g, qd, tau_spring, self._W, self._S, dt)
         return self.tau_hat

@@ -18,6 +18,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from exohil.control import _kernels as _K
 from exohil.errors import ParameterError
 from exohil.runtime.interfaces import SensorFrame
 
@@ -117,13 +118,8 @@ class CycleReference:
         self.hs_delay_s = float(heel_strike_delay_s)
         self.phase = self.phase0
         self.omega = self.omega0
-        # q_d rows = basis (3, 2H+1) @ coef (2H+1, n); basis rows: value, d/dphi, d2/dphi2
-        self._coef = np.vstack([self._a0[None, :], self._a, self._b])
-        self._basis = np.zeros((3, 2 * H + 1))
-        self._basis[0, 0] = 1.0
-        self._hp = np.zeros(H)
-        self._nh = -self._h
-        self._nh2 = -self._h2
+        # rows: mean, cosine (H), sine (H) coefficients
+        self._coef = np.ascontiguousarray(np.vstack([self._a0[None, :], self._a, self._b]))
         self._t_since_hs = 0.0
         self._seen_hs = False
         self._phase_err = 0.0
@@ -138,11 +134,7 @@ class CycleReference:
     def value_at(self, phase_rad, out: np.ndarray | None = None) -> np.ndarray:
         """Evaluate ``q_d, dq_d/dphi, d2q_d/dphi2`` at one phase; returns (3, n)."""
         out = np.zeros((3, self.n)) if out is None else out
-        hp = self._h * phase_rad
-        c, s = np.cos(hp), np.sin(hp)
-        out[0] = self._a0 + c @ self._a + s @ self._b
-        out[1] = (-s * self._h) @ self._a + (c * self._h) @ self._b
-        out[2] = -(c * self._h2) @ self._a - (s * self._h2) @ self._b
+        _K.fourier_cycle(self._h, float(phase_rad), self._coef, 1.0, out)
         return out
 
     def evaluate(self, frame: SensorFrame, dt: float, out: np.ndarray) -> np.ndarray:
@@ -167,19 +159,8 @@ class CycleReference:
         self.phase += self.omega * dt
         if self.phase > 2.0 * math.pi:
             self.phase -= 2.0 * math.pi
-        w = self.omega
-        H, Bm = self.H, self._basis
-        c, sn = Bm[0, 1:H + 1], Bm[0, H + 1:]
-        np.multiply(self._h, self.phase, out=self._hp)
-        np.cos(self._hp, out=c)
-        np.sin(self._hp, out=sn)
-        np.multiply(self._nh, sn, out=Bm[1, 1:H + 1])
-        np.multiply(self._h, c, out=Bm[1, H + 1:])
-        np.multiply(self._nh2, c, out=Bm[2, 1:H + 1])
-        np.multiply(self._nh2, sn, out=Bm[2, H + 1:])
-        np.dot(Bm, self._coef, out=out)
-        out[1] *= w
-        out[2] *= w * w
+        # the series and its analytic derivatives (compiled, exohil.control._kernels)
+        _K.fourier_cycle(self._h, self.phase, self._coef, self.omega, out)
         return out
 
 

@@ -1,0 +1,429 @@
+"""Compiled kernels of the 1 kHz control tick: the one implementation of the estimators, the
+DOB update and the control law of :class:`~exohil.control.ImpedanceController`.
+
+The step was ~80 numpy calls on arrays of 2-12 elements, each costing more in call overhead
+than in arithmetic. These functions are written as plain scalar loops and compiled with numba
+(``cache=True``: compiled once per machine, then loaded from ``__pycache__``). Without numba
+the same functions run as interpreted Python (correct, about 20x slower); nothing else
+changes. Every floating-point operation keeps the order of the numpy code it replaced, so
+the commands agree with it to rounding (tests/test_control_fast.py compares them with a
+recording of the numpy implementation).
+
+Layout of the packed buffers (rows of 2-D arrays, so one argument carries many vectors):
+
+- ``V`` (read-only per-joint vectors), rows ``V_*``;
+- ``W`` (per-joint state and scratch), rows ``W_*``; the controller's public attributes
+  (``z``, ``qd_r``, ...) are views of these rows;
+- ``P`` (float64 scalars: parameters, flags and the few scalar states), indices ``P_*``.
+
+Nothing here allocates, reads a clock or raises; non-finite values are reported by return
+codes and handled by the caller.
+"""
+
+from __future__ import annotations
+
+import math
+
+try:  # pragma: no cover - exercised by whichever environment runs the tests
+    from numba import njit as _njit
+
+    HAVE_NUMBA = True
+
+    def jit(f):
+        return _njit(cache=True, nogil=True)(f)
+except ImportError:  # pragma: no cover
+    HAVE_NUMBA = False
+
+    def jit(f):
+        return f
+
+# V rows
+V_CD, V_LAM, V_KZ, V_KV, V_B, V_ACT, V_PAS, V_UMAX, V_QMIN, V_QMAX, V_KINV, V_QLO, V_QHI = \
+    range(13)
+N_V = 13
+# W rows
+(W_Z, W_QDR, W_QDDR, W_M, W_DMXF, W_DMV, W_DUXF, W_DUV, W_DDLP, W_U, W_ULAST, W_UOFF, W_T1,
+ W_T2, W_QL, W_VL) = range(16)
+N_W = 16
+# P entries
+(P_L, P_QDLIM, P_DT_DM_A, P_DU_A, P_HP_A, P_W, P_WD, P_ACTIVE_TR, P_ALL_ACT, P_SCALE_KZ,
+ P_INV_WNOM, P_KG, P_PHIZ, P_RATE_TERM, P_KT, P_AFF, P_UF_FF, P_HP_ON, P_DAMP, P_WALL_K,
+ P_WALL_D, P_PENDING, P_RAMP_T, P_SWITCH_S, P_DU_STARTED, P_SATURATED) = range(26)
+N_P = 26
+
+# DOB buffer rows (DisturbanceObserver._W)
+D_A, D_ETA, D_TAU, D_B, D_R, D_T = range(6)
+N_D = 6
+
+
+@jit
+def kalman_update(F, K, X, Xp, meas):  # noqa: N803
+    """One steady-state Kalman tick of the constant-acceleration model, in place.
+
+    ``F`` (3, 3), gains ``K`` (3, m), state ``X`` (3, m) (rows angle, velocity,
+    acceleration), scratch ``Xp`` (3, m), measurement ``meas`` (m,).
+    ``Xp = F X``; ``X = Xp + K (meas - Xp[0])``.
+    """
+    m = X.shape[1]
+    for c in range(m):
+        for i in range(3):
+            Xp[i, c] = F[i, 0] * X[0, c] + F[i, 1] * X[1, c] + F[i, 2] * X[2, c]
+        e = meas[c] - Xp[0, c]
+        for i in range(3):
+            X[i, c] = Xp[i, c] + K[i, c] * e
+
+
+@jit
+def filtered_derivative_update(x, xf, value, a, dt):
+    """``s / (T s + 1)`` discretised (see :class:`~exohil.control.FilteredDerivative`):
+    ``value = a (x - xf)``, ``xf += value``, ``value *= 1/dt``; ``a = 1 - exp(-dt/T)``."""
+    inv = 1.0 / dt
+    for i in range(x.shape[0]):
+        v = (x[i] - xf[i]) * a
+        xf[i] = xf[i] + v
+        value[i] = v * inv
+
+
+@jit
+def _dot_mv(A, x, out):  # noqa: N803
+    n = x.shape[0]
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += A[i, j] * x[j]
+        out[i] = s
+
+
+@jit
+def _chol_solve(S, r):  # noqa: N803
+    """Solve ``S x = r`` in place (``r`` becomes ``x``) for symmetric positive-definite
+    ``S`` (lower Cholesky factor written into ``S``). Returns 0, or k > 0 if the leading
+    minor of order k is not positive (``r`` then unchanged: the caller keeps its state)."""
+    n = r.shape[0]
+    for j in range(n):
+        d = S[j, j]
+        for k in range(j):
+            d -= S[j, k] * S[j, k]
+        if not d > 0.0:
+            return j + 1
+        d = math.sqrt(d)
+        S[j, j] = d
+        for i in range(j + 1, n):
+            s = S[i, j]
+            for k in range(j):
+                s -= S[i, k] * S[j, k]
+            S[i, j] = s / d
+    # forward then backward substitution into the upper triangle's scratch: use r in place
+    for i in range(n):
+        s = r[i]
+        for k in range(i):
+            s -= S[i, k] * r[k]
+        r[i] = s / S[i, i]
+    for i in range(n - 1, -1, -1):
+        s = r[i]
+        for k in range(i + 1, n):
+            s -= S[k, i] * r[k]
+        r[i] = s / S[i, i]
+    return 0
+
+
+@jit
+def dob_update(M, C, g, qd, tau_s, D, S, dt):  # noqa: N803
+    """One implicit-Euler tick of the DOB (eqs. dob_realization, dob_gain), in place.
+
+    ``D`` rows: ``a`` (diagonal of ``A^{-1}``), ``eta``, ``tau_hat``, scratch ``b, r, t``;
+    ``S`` (n, n) scratch. ``b = tau_s - C qd - g + a qd``; ``(M + dt diag(a)) eta+ = M eta -
+    dt b``; ``tau_hat = a eta + a qd``. Returns the Cholesky info (0 = solved)."""
+    n = qd.shape[0]
+    a, eta, th = D[D_A], D[D_ETA], D[D_TAU]
+    b, r, t = D[D_B], D[D_R], D[D_T]
+    _dot_mv(C, qd, b)
+    for i in range(n):
+        t[i] = qd[i] * a[i]
+        b[i] = ((tau_s[i] - b[i]) - g[i]) + t[i]
+    _dot_mv(M, eta, r)
+    for i in range(n):
+        r[i] = r[i] - b[i] * dt
+        for j in range(n):
+            S[i, j] = M[i, j]
+        S[i, i] = S[i, i] + a[i] * dt
+    info = _chol_solve(S, r)
+    if info == 0:
+        for i in range(n):
+            eta[i] = r[i]
+    for i in range(n):
+        th[i] = eta[i] * a[i] + t[i]
+    return info
+
+
+@jit
+def estimate(q, theta, tau_s, X, Xp, F, K, meas, V, W, P):  # noqa: N803
+    """Estimators of one tick (step 2 of the controller) and the speed / range checks.
+
+    Returns -1 if a sensor value is non-finite (or their sum overflows; nothing updated),
+    else the fault bits found: 8 (speed beyond ``P[P_QDLIM]``), 4 (angle beyond
+    ``[V_QLO, V_QHI]``). Kalman channels ``[q for the law | q for the DOB | deflection]``;
+    the law's angle/velocity ``W[W_QL], W[W_VL]`` predicted over ``P[P_L]`` when > 0.
+    """
+    n = q.shape[0]
+    s = 0.0
+    for i in range(n):
+        s += q[i]
+    s2 = 0.0
+    for i in range(n):
+        s2 += tau_s[i]
+    s3 = 0.0
+    for i in range(n):
+        s3 += theta[i]
+    chk = s + s2 + s3
+    if not (chk - chk == 0.0):
+        return -1
+    kinv = V[V_KINV]
+    for i in range(n):
+        meas[i] = q[i]
+        meas[n + i] = q[i]
+        meas[2 * n + i] = tau_s[i] * kinv[i]
+    kalman_update(F, K, X, Xp, meas)
+    L = P[P_L]
+    ql, vl = W[W_QL], W[W_VL]
+    if L > 0.0:
+        for i in range(n):
+            t1 = X[2, i] * L
+            vl[i] = X[1, i] + t1
+            ql[i] = X[0, i] + ((t1 * (0.5 * L)) + X[1, i]) * L
+    else:
+        for i in range(n):
+            vl[i] = X[1, i]
+            ql[i] = X[0, i]
+    bits = 0
+    lim = P[P_QDLIM]
+    for i in range(n):
+        if abs(vl[i]) > lim:
+            bits |= 8
+    lo, hi = V[V_QLO], V[V_QHI]
+    for i in range(n):
+        if ql[i] < lo[i] or ql[i] > hi[i]:
+            bits |= 4
+    return bits
+
+
+@jit
+def fourier_cycle(h, phase, coef, omega, out):
+    """``q_d, qd_d, qdd_d`` (rows of ``out`` (3, n)) of a Fourier series at ``phase``.
+
+    ``coef`` (2H+1, n): mean, cosine (H), sine (H) coefficients; ``h`` (H,) = 1..H.
+    ``q_d = a0 + sum(cos(h phi) a_h + sin(h phi) b_h)``, derivatives analytic in ``phi``
+    times ``omega`` and ``omega**2``.
+    """
+    H = h.shape[0]
+    n = out.shape[1]
+    for j in range(n):
+        out[0, j] = coef[0, j]
+        out[1, j] = 0.0
+        out[2, j] = 0.0
+    for k in range(H):
+        hk = h[k]
+        hp = hk * phase
+        c = math.cos(hp)
+        sn = math.sin(hp)
+        d1 = -hk * sn
+        d2 = -(hk * hk) * c
+        for j in range(n):
+            a = coef[1 + k, j]
+            out[0, j] += c * a
+            out[1, j] += d1 * a
+            out[2, j] += d2 * a
+    for k in range(H):
+        hk = h[k]
+        hp = hk * phase
+        c = math.cos(hp)
+        sn = math.sin(hp)
+        d1 = hk * c
+        d2 = -(hk * hk) * sn
+        for j in range(n):
+            b = coef[1 + H + k, j]
+            out[0, j] += sn * b
+            out[1, j] += d1 * b
+            out[2, j] += d2 * b
+    w2 = omega * omega
+    for j in range(n):
+        out[1, j] = out[1, j] * omega
+        out[2, j] = out[2, j] * w2
+
+
+@jit
+def ref_is_finite(ref):
+    s = 0.0
+    for i in range(ref.shape[0]):
+        for j in range(ref.shape[1]):
+            s += ref[i, j]
+    return s - s == 0.0
+
+
+@jit
+def law_step(M, C, g, th, X, ref, MB, V, W, P, dt, out):  # noqa: N803
+    """Steps 5-7 of the tick (after the DOB): eq. vectorz, the active mode's law (eq.
+    slow_controller or the transparent law), eq. uf with its options, motor damping, the
+    joint-limit wall, the actuated mask, bumpless transfer and the output guard.
+
+    ``th`` is ``tau_hat`` (n,), ``X`` the Kalman state (its acceleration row 2 and the
+    deflection rate row 1, columns ``2n:``), ``ref`` (3, n) ``q_d, qd_d, qdd_d``.
+    Returns 1 if the command is non-finite (``out`` untouched: the caller faults and holds),
+    else 0 with the clipped command in ``out`` and ``W[W_ULAST]``;
+    ``P[P_SATURATED]`` = 1 if the torque limit clipped it.
+    """
+    n = th.shape[0]
+    Cd, lam, Kz, Kv, Bv = V[V_CD], V[V_LAM], V[V_KZ], V[V_KV], V[V_B]
+    act, pas, umax = V[V_ACT], V[V_PAS], V[V_UMAX]
+    qmin, qmax, kinv = V[V_QMIN], V[V_QMAX], V[V_KINV]
+    z, qd_r, qdd_r, m = W[W_Z], W[W_QDR], W[W_QDDR], W[W_M]
+    u, t1, t2 = W[W_U], W[W_T1], W[W_T2]
+    qh, vh = W[W_QL], W[W_VL]
+    q_d, qd_d, qdd_d = ref[0], ref[1], ref[2]
+    w = P[P_W]
+    wd = P[P_WD]
+    # ---- eq. vectorz: m = tau_hat / (w C_d); its filtered derivative at max(w, w_dm)
+    inv_wd = 1.0 / wd
+    for i in range(n):
+        m[i] = (th[i] / Cd[i]) * inv_wd
+    filtered_derivative_update(m, W[W_DMXF], W[W_DMV], P[P_DT_DM_A], dt)
+    dm = W[W_DMV]
+    f = wd / w
+    for i in range(n):
+        m[i] = m[i] * f
+    for i in range(n):
+        qd_r[i] = (qd_d[i] - (qh[i] - q_d[i]) * lam[i]) + m[i]
+        qdd_r[i] = qdd_d[i] - (vh[i] - qd_d[i]) * lam[i]
+    if P[P_RATE_TERM] != 0.0:
+        for i in range(n):
+            qdd_r[i] = qdd_r[i] + dm[i]
+    if P[P_ALL_ACT] == 0.0:
+        for i in range(n):
+            qd_r[i] = qd_r[i] * act[i] + vh[i] * pas[i]
+            qdd_r[i] = qdd_r[i] * act[i] + X[2, i] * pas[i]
+    for i in range(n):
+        z[i] = vh[i] - qd_r[i]
+    # ---- the mode's law
+    if P[P_ACTIVE_TR] == 0.0:
+        kzs = w * P[P_INV_WNOM]
+        for i in range(n):
+            v = Kz[i] * z[i]
+            if P[P_SCALE_KZ] != 0.0:
+                v = v * kzs
+            u[i] = -(v + th[i])
+        kg = P[P_KG]
+        if kg > 0.0:
+            phi = P[P_PHIZ]
+            for i in range(n):
+                if phi > 0.0:
+                    s = z[i] * (1.0 / phi)
+                    s = min(s, 1.0)
+                    s = max(s, -1.0)
+                else:
+                    s = 1.0 if z[i] > 0.0 else (-1.0 if z[i] < 0.0 else (
+                        z[i] if z[i] != z[i] else 0.0))
+                u[i] = u[i] - s * kg
+        for i in range(n):
+            for j in range(n):
+                MB[i, j] = M[i, j]
+            MB[i, i] = MB[i, i] + Bv[i]
+        _dot_mv(MB, qdd_r, t1)
+        for i in range(n):
+            u[i] = u[i] + t1[i]
+        _dot_mv(C, qd_r, t1)
+        for i in range(n):
+            u[i] = (u[i] + t1[i]) + g[i]
+    else:
+        _dot_mv(C, vh, u)
+        kt = P[P_KT]
+        for i in range(n):
+            u[i] = (u[i] + g[i]) + th[i] * kt
+        aff = P[P_AFF]
+        if aff > 0.0:
+            for i in range(n):
+                for j in range(n):
+                    MB[i, j] = M[i, j]
+                MB[i, i] = MB[i, i] + Bv[i]
+            for i in range(n):
+                s = 0.0
+                for j in range(n):
+                    s += MB[i, j] * X[2, j]
+                t1[i] = s
+            for i in range(n):
+                u[i] = u[i] + t1[i] * aff
+    # ---- eq. uf: -K_v (theta_dot - q_dot) (or its options)
+    dd = X[1, 2 * n:]
+    if P[P_UF_FF] != 0.0:
+        for i in range(n):
+            t2[i] = u[i] * kinv[i]
+        if P[P_DU_STARTED] == 0.0:
+            for i in range(n):
+                W[W_DUXF, i] = t2[i]
+                W[W_DUV, i] = 0.0
+            P[P_DU_STARTED] = 1.0
+        filtered_derivative_update(t2, W[W_DUXF], W[W_DUV], P[P_DU_A], dt)
+        c = P[P_UF_FF]
+        for i in range(n):
+            t1[i] = (dd[i] - W[W_DUV, i] * c) * Kv[i]
+    elif P[P_HP_ON] != 0.0:
+        a = P[P_HP_A]
+        lp = W[W_DDLP]
+        for i in range(n):
+            lp[i] = lp[i] + (dd[i] - lp[i]) * a
+            t1[i] = (dd[i] - lp[i]) * Kv[i]
+    else:
+        for i in range(n):
+            t1[i] = Kv[i] * dd[i]
+    for i in range(n):
+        u[i] = u[i] - t1[i]
+    D = P[P_DAMP]
+    if D > 0.0:
+        for i in range(n):
+            u[i] = u[i] + (vh[i] + dd[i]) * D
+    # ---- joint-limit wall
+    wk, wdmp = P[P_WALL_K], P[P_WALL_D]
+    if wk > 0.0 or wdmp > 0.0:
+        beyond = False
+        for i in range(n):
+            if qh[i] > qmax[i] or qh[i] < qmin[i]:
+                beyond = True
+        if beyond:
+            for i in range(n):
+                e = max(qh[i] - qmax[i], 0.0) + min(qh[i] - qmin[i], 0.0)
+                v = vh[i] if e != 0.0 else 0.0
+                u[i] = u[i] - (e * wk + v * wdmp)
+    if P[P_ALL_ACT] == 0.0:
+        for i in range(n):
+            u[i] = u[i] * act[i]
+    # ---- bumpless transfer
+    uoff, ulast = W[W_UOFF], W[W_ULAST]
+    if P[P_PENDING] != 0.0:
+        for i in range(n):
+            uoff[i] = ulast[i] - u[i]
+        P[P_RAMP_T] = 0.0
+        P[P_PENDING] = 0.0
+    sw = P[P_SWITCH_S]
+    if P[P_RAMP_T] < sw:
+        x = P[P_RAMP_T] / sw
+        P[P_RAMP_T] = P[P_RAMP_T] + dt
+        f = 1.0 - x * x * (3.0 - 2.0 * x)
+        for i in range(n):
+            u[i] = u[i] + uoff[i] * f
+    # ---- output guard
+    s = 0.0
+    for i in range(n):
+        s += u[i]
+    if not (s - s == 0.0):
+        return 1
+    sat = 0.0
+    for i in range(n):
+        if abs(u[i]) > umax[i]:
+            sat = 1.0
+    if sat != 0.0:
+        for i in range(n):
+            u[i] = max(min(u[i], umax[i]), -umax[i])
+    P[P_SATURATED] = sat
+    for i in range(n):
+        ulast[i] = u[i]
+        out[i] = u[i]
+    return 0
