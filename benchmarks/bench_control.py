@@ -1,7 +1,9 @@
 """Benchmark: one controller + observer tick (exohil.control.ImpedanceController.step) for 2
 and 4 joints, against a naive numpy implementation of the same law measured in the same run
 (fresh arrays every tick, ``np.linalg.inv(M)``, explicit-Euler DOB, finite-difference
-velocity, no safety layer). Target: p99 <= 50 us.
+velocity, no safety layer). Target: p99 <= 50 us. The controller's tick runs the compiled
+kernels of exohil.control._kernels (numba; compiled on first use and cached); without numba
+the same kernels run interpreted and this benchmark is ~20x slower.
 
 Usage: python benchmarks/bench_control.py [--json] [--steps N]
 """
