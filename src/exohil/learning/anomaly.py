@@ -215,7 +215,8 @@ def build_features(tau_spring, q, phase, spec: WindowSpec, tau_hat=None) -> np.n
     Parameters
     ----------
     tau_spring : array (n_steps, len(spec.joints))
-        Spring deflection torque K (theta - q), N*m (not read when ``spec.torque == "dob"``).
+        Spring deflection torque K (theta - q), N*m (may be None when the layout has no
+        spring channel: ``spec.torque == "dob"`` or ``inputs == "encoder"``).
     q : array (n_steps, len(spec.joints))
         Joint angles, rad.
     phase : array (n_steps,)
@@ -229,12 +230,15 @@ def build_features(tau_spring, q, phase, spec: WindowSpec, tau_hat=None) -> np.n
     array (n_steps, spec.n_channels)
     """
     nj = len(spec.joints)
-    tau = np.asarray(tau_spring, dtype=np.float64)
     qq = np.asarray(q, dtype=np.float64)
     ph = np.asarray(phase, dtype=np.float64).reshape(-1)
-    tau = tau.reshape(-1, 1) if tau.ndim == 1 else tau
-    qq = qq.reshape(-1, 1) if qq.ndim == 1 else qq
     n = ph.size
+    if tau_spring is None and not spec.uses_spring:
+        tau = np.zeros((n, nj))                      # not part of this layout
+    else:
+        tau = np.asarray(tau_spring, dtype=np.float64)
+        tau = tau.reshape(-1, 1) if tau.ndim == 1 else tau
+    qq = qq.reshape(-1, 1) if qq.ndim == 1 else qq
     if tau.shape != (n, nj) or qq.shape != (n, nj):
         raise ParameterError(f"build_features: tau_spring {tau.shape} and q {qq.shape} must be "
                              f"(n_steps={n}, n_joints={nj}) like phase and spec.joints")
