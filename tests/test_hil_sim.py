@@ -77,6 +77,26 @@ def test_reference_switch_has_no_jump_with_crossfade(cohort):
         ev.walk(_cycles(a, 1), blend=1.5)
 
 
+def test_switching_reference_series_equals_the_base_class_series():
+    # the own basis used at a switch / blend must give the CycleReference's own values
+    from exohil.learning._bo_simulator import SwitchingCycleReference
+    from exohil.runtime.interfaces import SensorFrame
+
+    t = np.linspace(0, 2 * np.pi, 101)
+    cyc = np.column_stack([0.5 + 0.4 * np.sin(t) + 0.1 * np.cos(3 * t), 0.3 * np.cos(2 * t)])
+    ref = SwitchingCycleReference(cyc, 1.1)
+    frame = SensorFrame.zeros(2)
+    out, mine = np.zeros((3, 2)), np.zeros((3, 2))
+    for _ in range(137):
+        ref.evaluate(frame, 1e-3, out)
+    ref._eval_coef(ref._coef, mine)
+    assert np.allclose(mine, out, atol=1e-12)
+    # and the analytic value: the cycle itself at that phase (few harmonics: exact series)
+    ph = ref.phase
+    assert mine[0, 0] == pytest.approx(0.5 + 0.4 * np.sin(ph) + 0.1 * np.cos(3 * ph))
+    assert mine[1, 1] == pytest.approx(-0.6 * np.sin(2 * ph) * ref.omega)
+
+
 def test_walk_is_deterministic_with_seed(cohort):
     runs = []
     for seed in (0, 0, 1):

@@ -78,6 +78,26 @@ def _cycle_reference_cls():
             self._blending = False
             self._tmp3 = np.zeros((3, self.n))
             self._d3 = np.zeros((3, self.n))
+            # own Fourier basis (3, 1 + 2H) in the coefficient layout [a0, a_1..H, b_1..H]
+            # (not the base class's internals, which are compiled kernels)
+            self._hh = np.arange(1, self.H + 1, dtype=float)
+            self._basis = np.zeros((3, 1 + 2 * self.H))
+            self._basis[0, 0] = 1.0
+
+        def _eval_coef(self, coef, out) -> None:
+            """q_d, qd_d, qdd_d of coefficients ``coef`` at the current phase and omega."""
+            H, h, B = self.H, self._hh, self._basis
+            c = np.cos(h * self.phase)
+            sn = np.sin(h * self.phase)
+            B[0, 1:H + 1] = c
+            B[0, H + 1:] = sn
+            B[1, 1:H + 1] = -h * sn
+            B[1, H + 1:] = h * c
+            B[2, 1:H + 1] = -h * h * c
+            B[2, H + 1:] = -h * h * sn
+            np.dot(B, coef, out=out)
+            out[1] *= self.omega
+            out[2] *= self.omega * self.omega
 
         def coefficients(self, cycle) -> np.ndarray:
             c = np.asarray(cycle, dtype=float)
@@ -121,9 +141,7 @@ def _cycle_reference_cls():
                 self._blending = False
                 if self._queue:
                     self._switch()
-                    np.dot(self._basis, self._coef, out=out)
-                    out[1] *= self.omega
-                    out[2] *= self.omega * self.omega
+                    self._eval_coef(self._coef, out)
             if self._blending:
                 span = 2.0 * math.pi * self._blend
                 x = self.phase / span
@@ -132,9 +150,7 @@ def _cycle_reference_cls():
                 else:
                     w = self.omega
                     o = self._tmp3
-                    np.dot(self._basis, self._old, out=o)
-                    o[1] *= w
-                    o[2] *= w * w
+                    self._eval_coef(self._old, o)
                     np.subtract(out, o, out=self._d3)     # delta rows (time derivatives)
                     d = self._d3
                     bb = x * x * (3.0 - 2.0 * x)
