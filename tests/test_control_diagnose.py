@@ -115,3 +115,44 @@ def test_uf_highpass_limits_are_the_paper_form_and_no_damping():
 def test_uf_highpass_rejects_negative():
     with pytest.raises(ParameterError):
         ControllerParams(uf_highpass_rad_s=-1.0)
+
+
+# ------------------------------------------------------------ Fig. 12 stand-in score
+class _FakeCtl:
+    def __init__(self):
+        self.tau_hat = np.zeros(4)
+
+        class R:
+            phase = 0.0
+        self.reference = R()
+
+
+def test_template_score_is_a_normalised_deviation():
+    """Learned on a per-phase pattern plus noise of std sigma: frozen, normal data scores
+    ~ the number of joints (chi-square mean), an offset d on both knees adds 2 d^2/sigma^2."""
+    from exohil.control._simstudy import TemplateScore
+    rng = np.random.default_rng(1)
+    sc = TemplateScore([1, 3], n_bins=20, window=400, warmup_s=0.0)
+    ctl = _FakeCtl()
+    sigma, d = 0.8, 1.2
+
+    def feed(n_ticks, t0, offset):
+        last = None
+        for k in range(n_ticks):
+            t = t0 + k * 1e-3
+            ph = (2 * np.pi * t / 1.1) % (2 * np.pi)
+            ctl.reference.phase = ph
+            ctl.tau_hat[[1, 3]] = 5 * np.sin(ph) + offset + rng.normal(0, sigma, 2)
+            r = sc(ctl, None, t + 1.0)
+            last = r if r is not None else last
+        return last
+
+    feed(60000, 0.0, 0.0)
+    sc.freeze()
+    s0 = feed(8000, 60.0, 0.0)
+    assert s0 == pytest.approx(2.0, rel=0.2)
+    sc.freeze()
+    s1 = feed(8000, 70.0, d)
+    assert s1 == pytest.approx(2.0 + 2 * d * d / sigma ** 2, rel=0.2)
+    raw = TemplateScore([1, 3], n_bins=20, window=400, normalise=False, warmup_s=0.0)
+    assert raw.normalise is False

@@ -368,10 +368,14 @@ class ControllerParams:
         default sensor model; docs/control.md "Closed loop on the simulator"):
         ``K_z = 18``, ``beta = 100``, the known 1 ms sensor latency plus half a tick of
         zero-order hold predicted (``latency_s = 1.5e-3``), ``qdd_r_rate_term=False``,
-        and a speed-limit margin (the fault at 1.25x the SEA's no-load speed, since the
-        wearers' knees reach 97 % of it in normal walking)."""
+        a speed-limit margin (the fault at 1.25x the SEA's no-load speed, since the
+        wearers' knees reach 97 % of it in normal walking), and ``K_z(t) = K_z w /
+        w_nominal`` (``scale_K_z_with_w``: through a holding conflict with ``w`` held at
+        0.6 the knees' ``z`` is 0.38 rad/s RMS with it against 0.72 without, 165 against
+        1563 saturated ticks, ``python -m exohil.control.diagnose --hold-w 0.6
+        [--no-scale-kz]``; at the nominal weight it changes nothing)."""
         base = dict(K_z=18.0, beta=100.0, latency_s=1.5e-3, qdd_r_rate_term=False,
-                    safety=SafetyParams(speed_limit_factor=1.25))
+                    scale_K_z_with_w=True, safety=SafetyParams(speed_limit_factor=1.25))
         base.update(kw)
         return cls(**base)
 

@@ -144,19 +144,29 @@ class StandInScoreSim:
 
 class TemplateScore:
     """Stand-in anomaly score against a normal-walking template (no trained detector):
-    every 10 ms, the mean over the last ``window`` calls of ``||tau_hat - T(phase)||^2``
-    on the actuated joints, ``T`` the mean ``tau_hat`` per phase bin (of the controller's
-    reference phase) learned while ``learning`` (the calibration run), then frozen."""
+    every 10 ms, the mean over the last ``window`` calls of ``||(tau_hat - T(phase)) /
+    S(phase)||^2`` on the actuated joints, ``T`` and ``S`` the mean and standard deviation
+    of ``tau_hat`` per phase bin (of the controller's reference phase) learned while
+    ``learning`` (the calibration run), then frozen. ``S`` is floored at ``std_floor_nm``;
+    ``normalise=False`` uses ``S = 1`` (the previous score: normal walking's own
+    stride-to-stride deviations near heel strike then hide a 15 % hold). No score before
+    ``warmup_s`` (the controller's start-up; a detector needs a full window too)."""
 
-    def __init__(self, joints_idx, n_bins: int = 50, window: int = 20, dt: float = 1e-3):
+    def __init__(self, joints_idx, n_bins: int = 50, window: int = 50, dt: float = 1e-3,
+                 *, normalise: bool = True, std_floor_nm: float = 0.5,
+                 warmup_s: float = 1.0):
         self.idx = np.asarray(joints_idx, dtype=int)
         self.n_bins = int(n_bins)
         self.sum = np.zeros((self.n_bins, self.idx.size))
+        self.sq = np.zeros((self.n_bins, self.idx.size))
         self.cnt = np.zeros(self.n_bins)
         self.d2 = np.zeros(int(window))
         self.every = max(1, int(round(0.01 / dt)))
         self.k = 0
         self.learning = True
+        self.normalise = bool(normalise)
+        self.var_floor = float(std_floor_nm) ** 2
+        self.warmup_s = float(warmup_s)
 
     def freeze(self) -> TemplateScore:
         self.learning = False
@@ -166,7 +176,7 @@ class TemplateScore:
 
     def __call__(self, controller, frame, t_s):
         self.k += 1
-        if self.k % self.every:
+        if self.k % self.every or t_s < self.warmup_s:
             return None
         ph = float(getattr(getattr(controller, "reference", None), "phase", 0.0))
         b = int((ph % (2 * math.pi)) / (2 * math.pi) * self.n_bins) % self.n_bins
@@ -174,19 +184,27 @@ class TemplateScore:
         if self.learning:
             if t_s > 1.0:                       # after the start-up transient
                 self.sum[b] += x
+                self.sq[b] += x * x
                 self.cnt[b] += 1
         c = self.cnt[b]
-        e = x - (self.sum[b] / c if c else 0.0)
+        mu = self.sum[b] / c if c else 0.0
+        e = x - mu
+        if self.normalise:
+            var = self.sq[b] / c - mu * mu if c > 1 else np.ones_like(x)
+            e = e / np.sqrt(np.maximum(var, self.var_floor))
         self.d2[(self.k // self.every) % self.d2.size] = float(e @ e)
         return float(self.d2.mean())
 
 
 def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="medium",
                     seed: int = 0, detector=None, calib_s: tuple = (3.0, 8.0),
-                    params: ControllerParams | None = None) -> dict:
+                    params: ControllerParams | None = None,
+                    conflict_calibration: bool = True) -> dict:
     """Normative walking on the simulator with a holding conflict (seeded onset), ``w``
     driven by the detector's score (or the stand-in :class:`TemplateScore`), calibrated with
-    :func:`calibrate_score_scaling` on a conflict-free run at the nominal weight.
+    :func:`calibrate_score_scaling` on a conflict-free run at the nominal weight and, with
+    ``conflict_calibration``, a labelled holding conflict of seed ``seed + 1`` (its median
+    score maps to the midpoint ``w = 1``; without it ``3x`` the normal 99 % quantile does).
 
     Returns a dict for :func:`exohil.control._figure.plot_impedance_figure`: ``t``,
     ``score_cal``, ``w``, ``z`` (N, n_actuated: ``qd - qd_r`` of eq. vectorz from the true
@@ -212,7 +230,22 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     template.freeze()
     k = (cal.t >= calib_s[0]) & np.isfinite(cal.score)
     raw = cal.score[k][::10]
-    scaling = calibrate_score_scaling(raw, p0.weight)
+    conflict_scores = None
+    if conflict_calibration:
+        # a labelled holding conflict of another seed, at the nominal weight: the median of
+        # its scores (from 0.5 s after the onset) is mapped to the midpoint w = 1
+        cc = simulate(dataset, wearer, "walking", "fixed_impedance", conflict="holding",
+                      severity=severity, seconds=seconds, seed=seed + 1,
+                      control_params=dataclasses.replace(p0, fixed_w=p0.weight.w_nominal),
+                      score_fn=score_fn())
+        template.freeze()
+        if cc.conflicts:
+            c1 = cc.conflicts[0]
+            kc = ((cc.t >= c1["onset_s"] + 0.5) & (cc.t < c1["end_s"])
+                  & np.isfinite(cc.score))
+            if np.count_nonzero(kc) > 100:
+                conflict_scores = cc.score[kc][::10]
+    scaling = calibrate_score_scaling(raw, p0.weight, conflict_scores=conflict_scores)
     p = dataclasses.replace(p0, score_scaling=scaling)
     log = simulate(dataset, wearer, "walking", "normative", conflict="holding",
                    severity=severity, seconds=seconds, seed=seed, control_params=p,
@@ -227,5 +260,51 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     return {"t": log.t, "score_cal": s_cal, "w": log.w, "z": z,
             "hold": (float(c["onset_s"]), float(c["end_s"])),
             "z_labels": [f"z {log.joints[i]}" for i in act],
-            "calibration": {"gain": scaling.gain, "offset": scaling.offset},
+            "calibration": {"gain": scaling.gain, "offset": scaling.offset,
+                            "conflict_scores": conflict_scores is not None},
             "stand_in": detector is None, "metrics": log.metrics}
+
+
+def sim_hold_at_weight(dataset, w: float, wearer=0, *, seconds: float = 16.0,
+                       severity="medium", seed: int = 0,
+                       params: ControllerParams | None = None) -> dict:
+    """The controller through a holding conflict with ``w`` forced to ``w`` while held (an
+    oracle score from the simulator's conflict label: isolates the controller from the
+    detector). Returns ``z`` RMS / max (rad/s, knees, true state) before, during and after
+    the hold, the mean ``w`` while held, saturated ticks and faults."""
+    from exohil.control._weighting import WeightParams
+    from exohil.dynamics import SEAParams
+    from exohil.sim import simulate
+    p = params if params is not None else ControllerParams.simulator(
+        motor_damping=SEAParams().damping_nms_per_rad)
+    wp: WeightParams = p.weight
+    probe = simulate(dataset, wearer, "walking", "fixed_impedance", conflict="holding",
+                     severity=severity, seconds=seconds, seed=seed,
+                     control_params=dataclasses.replace(p, fixed_w=wp.w_nominal))
+    c = probe.conflicts[0]
+    on, off = float(c["onset_s"]), float(c["end_s"])
+    sc = p.score_scaling
+    s_hold = (wp.score_at(max(w, wp.w_floor)) - sc.offset) / sc.gain if w < wp.w_nominal \
+        else -sc.offset / sc.gain
+
+    def oracle(controller, frame, t_s):
+        return s_hold if on <= t_s < off else 0.0
+
+    log = simulate(dataset, wearer, "walking", "normative", conflict="holding",
+                   severity=severity, seconds=seconds, seed=seed, control_params=p,
+                   score_fn=oracle)
+    act = [log.joints.index(j) for j in log.meta["actuated"]]
+    cd, kd = np.asarray(p.C_d, float), np.asarray(p.K_d, float)
+    wl = np.maximum(log.w, wp.w_floor)[:, None]
+    z = ((log.qd - log.qd_d) + (kd / cd) * (log.q - log.q_d) - log.tau_hat / (wl * cd))[:, act]
+    out = {"w_hold_target": float(w), "hold_s": [on, off]}
+    for name, (a, b) in {"normal": (2.0, on), "hold": (on, off),
+                         "after": (off, float(log.t[-1]) + 1.0)}.items():
+        k = (log.t >= a) & (log.t < b)
+        out[f"z_rms_{name}"] = _rms(z[k])
+        out[f"z_max_{name}"] = float(np.max(np.abs(z[k]))) if np.any(k) else math.nan
+        if name == "hold":
+            out["w_mean_hold"] = float(np.mean(log.w[k]))
+    out["saturated_ticks"] = int(log.metrics["saturated_ticks"])
+    out["faults"] = log.metrics["faults"]
+    return out

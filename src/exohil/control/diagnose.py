@@ -212,6 +212,11 @@ def main(argv=None) -> int:
     ap.add_argument("--no-envelope", action="store_true",
                     help="diagnostic: actuator speed limit 30 rad/s and torque limit 100 N*m "
                          "(the torque-speed envelope never binds)")
+    ap.add_argument("--no-scale-kz", action="store_true",
+                    help="ControllerParams.scale_K_z_with_w=False")
+    ap.add_argument("--hold-w", type=float, default=None,
+                    help="instead: a holding conflict with w forced to this value while "
+                         "held (oracle score), z before / during / after")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     from exohil.control._params import ControllerParams
@@ -230,7 +235,14 @@ def main(argv=None) -> int:
                                latency_ticks=0)
         kw.update(encoder_lines=2 ** 20, latency_s=0.5e-3,
                   deflection_resolution_rad=2.0 * math.pi / 2 ** 22)
+    if a.no_scale_kz:
+        kw["scale_K_z_with_w"] = False
     p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
+    if a.hold_w is not None:
+        from exohil.control._simstudy import default_cohort, sim_hold_at_weight
+        print(json.dumps(sim_hold_at_weight(default_cohort(), a.hold_w, seed=a.seed,
+                                            params=p)))
+        return 0
     d = residual_diagnosis(seconds=a.seconds, seed=a.seed, heel_strike_delay_s=a.heel_strike_delay,
                            params=p, sea=sea, sensor_params=sensors)
     if a.json:
