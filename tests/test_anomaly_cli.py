@@ -60,6 +60,12 @@ def test_benchmark_cli_json_layout(monkeypatch, tmp_path):
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res["benchmark"] == "anomaly"
+    # the stand-in has no recording modes; the default calibration is per wearer
+    assert res["protocol"] == {"train_mode": None, "mode": None, "torque": "spring",
+                               "calibration": "wearer"}
+    assert res["variants"]["wearer_calibrated"] == res["auc"]
+    assert set(res["variants"]) >= {"uncalibrated", "residual_weighted",
+                                    "wearer_calibrated_two_sided"}
     for sc in ("asynchronisation", "imbalance", "holding"):
         assert set(res["auc"][sc]) == {"both", "torque", "encoder"}
         assert set(res["auc_by_severity"][sc]) == {"medium"}

@@ -225,3 +225,22 @@ def test_sim_source_modes_log_what_the_robot_measures():
     with pytest.raises(ParameterError, match="observer"):
         anomaly_bench.windows_of(tr, spec)
     assert not math.isnan(float(X.sum()))
+
+
+def test_validation_uses_only_the_training_wearers():
+    cfg = replace(anomaly_bench.QUICK, n_train=3, n_test=2, seconds_train=6.0,
+                  seconds_test=12.0, epochs=2, source="synthetic", scenarios=("imbalance",))
+    res = anomaly_bench.run_validation(cfg, folds=3)
+    ids = res["validation_wearers"]
+    assert len(ids) == 3 and sorted(sum(res["folds"], [])) == sorted(ids)
+    assert all(len(f) == 1 for f in res["folds"])
+    # run_benchmark holds out the wearers after the first n_train: never validated on here
+    assert ids == [f"S{k:02d}" for k in range(3)]
+    for inputs in ("both", "torque", "encoder"):
+        for key in ("auc", "auc_uncalibrated"):
+            v = res[key]["imbalance"][inputs]
+            assert math.isnan(v) or 0.0 <= v <= 1.0
+        assert len(res["auc_per_wearer"]["imbalance"][inputs]) == 3
+    assert res["auc"] == res["auc_wearer_calibrated"]
+    with pytest.raises(ParameterError, match="folds"):
+        anomaly_bench.run_validation(cfg, folds=1)

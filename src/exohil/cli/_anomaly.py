@@ -67,6 +67,10 @@ def benchmark_anomaly(
     torque: str = typer.Option("spring", help="Torque channels: spring | dob | spring+dob."),
     calibration: str = typer.Option("wearer", help="wearer (score / the held-out wearer's "
                                     "normal median) | none (raw score)."),
+    validate: bool = typer.Option(False, "--validate", help="Instead: k-fold validation over "
+                                  "the training wearers only (how the settings were chosen)."),
+    folds: int = typer.Option(4, help="Folds of --validate."),
+    window_s: float | None = typer.Option(None, "--window-s", help="Window length (s)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines.
@@ -76,11 +80,31 @@ def benchmark_anomaly(
     """
     from dataclasses import replace
 
-    from exohil.learning.anomaly_bench import FULL, QUICK, check_config, run_benchmark
+    from exohil.learning.anomaly_bench import (
+        FULL,
+        QUICK,
+        check_config,
+        run_benchmark,
+        run_validation,
+    )
 
     cfg = replace(QUICK if quick else FULL, seed=seed, source=source, mode=mode,
                   train_mode=train_mode, torque=torque, calibration=calibration)
+    if window_s is not None:
+        cfg = replace(cfg, window_s=window_s)
     check_config(cfg)
+    if validate:
+        with progress_bar("validate anomaly", 2 * cfg.n_train + folds,
+                          show_progress(json_)) as adv:
+            res = run_validation(cfg, folds=folds, progress=adv)
+        say(f"source: {res['source']}; k-fold over the training wearers "
+            f"{res['validation_wearers'][0]}..{res['validation_wearers'][-1]} ({folds} folds)")
+        for sc, v in res["auc"].items():
+            say(f"{sc:<18}" + "".join(f"{k}={x:.3f}  " for k, x in v.items())
+                + f"(calibration {calibration})")
+        if json_:
+            emit_json(res)
+        return
     n = (cfg.n_train * 5 + len(cfg.scenarios) * len(cfg.severities) * cfg.n_test
          * len(cfg.test_tasks) + cfg.n_test + 3)
     with progress_bar("benchmark anomaly", n, show_progress(json_)) as adv:

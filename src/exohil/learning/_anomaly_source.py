@@ -4,6 +4,7 @@ A *recording* is a dict of per-sample arrays (time-major)::
 
     time_s (n,)  q (n, n_j) rad  tau_spring (n, n_j) N*m  phase (n,) rad  label (n,) bool
     tau_hat (n, n_j) N*m or None  joints (n_j names)  source (str)
+    conflict_kind (str or None; simulator only: the kind drawn for the recording)
 
 ``tau_hat`` is the controller's disturbance-observer estimate, logged by the simulator in the
 impedance modes (``normative``, ``optimised``, ...); None in transparent mode and for the
@@ -155,9 +156,10 @@ def recording_from_log(log, joints, source: str, *, phase_joint: str = "knee_l",
     k0 = int(round(warmup_s / dt))
     th = getattr(log, "tau_hat", None)
     th = None if th is None else np.asarray(th, dtype=np.float64)[k0:, cols]
+    kind = log.conflicts[0].get("kind") if getattr(log, "conflicts", None) else None
     return {"time_s": t[k0:], "q": q_all[k0:, cols], "tau_spring": tau[k0:],
             "phase": phase[k0:], "label": label[k0:], "tau_hat": th, "joints": tuple(joints),
-            "source": source}
+            "conflict_kind": kind, "source": source}
 
 
 def make_source(kind: str, *, n_wearers: int, seed: int, dataset=None, warmup_s: float = 3.0,

@@ -68,7 +68,7 @@ SEVERITIES = ("low", "medium", "high")
 CALIBRATIONS = ("none", "wearer")
 
 __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "QUICK", "FULL", "run_benchmark",
-           "train_from_source", "train_anomaly_model", "windows_of", "auc"]
+           "run_validation", "train_from_source", "train_anomaly_model", "windows_of", "auc"]
 
 
 @dataclass(frozen=True)
@@ -328,6 +328,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     # --- test windows --------------------------------------------------------------
     t0 = time.perf_counter()
     test = {}        # (scenario, severity) -> (X, y, trace, wearer of each window)
+    kinds = {}       # scenario -> conflict kind drawn per held-out wearer (walking)
     for sc in cfg.scenarios:
         for sev in cfg.severities:
             Xs, ys, ws = [], [], []
@@ -345,6 +346,8 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                     ws.append(np.full(len(y), w))
                     if trace is None and task == "walking":
                         trace = (rec, t_end, X, w)
+                    if sev == "medium" and task == "walking":
+                        kinds.setdefault(sc, []).append(_kind_of(rec))
                     adv(1)
             test[sc, sev] = (np.concatenate(Xs), np.concatenate(ys), trace, np.concatenate(ws))
     # per-wearer calibration: a separate normal walking recording of each held-out wearer in
@@ -466,6 +469,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                                  "residual_weighted": auc_w,
                                  "wearer_calibrated_two_sided": auc_2s},
         "auc_per_wearer": auc_pw,
+        "conflict_kinds": kinds,
         "normal_score_quantiles": {inp: {str(k): v for k, v in
                                          d.normal_score_quantiles_.items()}
                                    for inp, d in dets.items()},
@@ -486,6 +490,118 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         "figures": [str(f) for f in figures],
     }
     return result
+
+
+def run_validation(config: BenchConfig = FULL, folds: int = 4, progress=None,
+                   dataset=None) -> dict:
+    """Choose settings without the held-out wearers: k-fold over the *training* wearers.
+
+    The ``config.n_train`` training wearers are split into ``folds`` consecutive groups; for
+    each group a VAE per input is trained on the other training wearers (all five tasks,
+    ``config.train_mode``) and scored on the group's walking recordings with one conflict
+    (medium severity, ``config.mode``), with the same recording seeds as
+    :func:`run_benchmark` uses for held-out wearers, and each wearer's own calibration
+    recording. ``config.extra["vae"]`` (a dict) is passed to :class:`VAEDetector`.
+
+    Returns a JSON-ready dict: ``auc`` / ``auc_uncalibrated`` ({scenario: {input: AUC}}
+    pooled over all validation wearers), ``auc_per_wearer``, ``conflict_kinds``, ``config``.
+    The held-out wearers of :func:`run_benchmark` are never simulated here.
+    """
+    import torch
+    from threadpoolctl import threadpool_limits
+    torch_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with threadpool_limits(limits=1):
+            return _validate(config, folds, progress, dataset)
+    finally:
+        torch.set_num_threads(torch_threads)
+
+
+def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
+    t_start = time.perf_counter()
+    check_config(cfg)
+    if not (isinstance(folds, int) and 2 <= folds <= cfg.n_train):
+        raise ParameterError(f"folds must be an integer in 2..n_train={cfg.n_train}, "
+                             f"got {folds!r}")
+    source = make_source(cfg.source, n_wearers=cfg.n_train + cfg.n_test, seed=cfg.seed,
+                         dataset=dataset, warmup_s=cfg.warmup_s, mode=cfg.mode)
+    if cfg.torque != "spring" and not hasattr(source, "mode"):
+        raise ParameterError("the synthetic stand-in has no disturbance observer: use "
+                             "torque='spring' or the simulator")
+    if len(source.wearer_ids) < cfg.n_train:
+        raise ParameterError(f"the cohort has {len(source.wearer_ids)} wearers, fewer than "
+                             f"n_train={cfg.n_train}")
+    adv = progress or (lambda n=1: None)
+    vae_kw = dict(cfg.extra.get("vae", {}))
+    spec_both = WindowSpec(cfg.window_s, cfg.stride_s, source.sample_rate_hz,
+                           cfg.feature_rate_hz, source.joints, "both", cfg.torque)
+    train_w = list(range(cfg.n_train))
+    Xtr, Xte, Xcal, kinds = {}, {}, {}, {}
+    for w in train_w:
+        Xtr[w] = [windows_of(source.recording(
+            w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
+            seed=recording_seed("train", w, task, cfg.seed)), spec_both)[0] for task in TASKS]
+        adv(1)
+        for sc in cfg.scenarios:
+            rec = source.recording(w, "walking", conflict=sc, severity="medium",
+                                   seconds=cfg.seconds_test, mode=cfg.mode,
+                                   seed=recording_seed("test", w, "walking", sc, cfg.seed))
+            Xte[w, sc] = windows_of(rec, spec_both)[:2]
+            kinds[w, sc] = _kind_of(rec)
+        rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
+                               seed=recording_seed("calibration", w, cfg.seed))
+        Xcal[w] = windows_of(rec, spec_both)[0]
+        adv(1)
+    groups = [list(g) for g in np.array_split(np.array(train_w), folds)]
+    scores = {}                                   # (inputs, w, sc) -> (raw s, y, median)
+    for g in groups:
+        fit_w = [w for w in train_w if w not in g]
+        X = np.concatenate([x for w in fit_w for x in Xtr[w]])
+        for inputs in INPUTS:
+            idx = _channel_index(spec_both, inputs)
+            det = VAEDetector(spec_both.with_inputs(inputs), epochs=cfg.epochs,
+                              seed=cfg.seed, **vae_kw).fit(X[:, :, idx])
+            for w in g:
+                med = float(np.nanmedian(det.score_samples(Xcal[w][:, :, idx])))
+                for sc in cfg.scenarios:
+                    Xw, y = Xte[w, sc]
+                    scores[inputs, int(w), sc] = (det.score_samples(Xw[:, :, idx]), y, med)
+        adv(1)
+    out_cal = {sc: {} for sc in cfg.scenarios}
+    out_raw = {sc: {} for sc in cfg.scenarios}
+    per_w = {sc: {} for sc in cfg.scenarios}
+    for sc in cfg.scenarios:
+        for inputs in INPUTS:
+            parts = [scores[inputs, w, sc] for w in train_w]
+            s = np.concatenate([p[0] for p in parts])
+            y = np.concatenate([p[1] for p in parts])
+            m = np.concatenate([np.full(len(p[1]), p[2]) for p in parts])
+            out_raw[sc][inputs] = auc(s, y)
+            out_cal[sc][inputs] = auc(s / m, y)
+            per_w[sc][inputs] = [auc(p[0], p[1]) for p in parts]
+    is_sim = hasattr(source, "mode")
+    return {
+        "benchmark": "anomaly_validation",
+        "source": (f"exohil.sim (train: {cfg.train_mode} mode, test: {cfg.mode} mode)"
+                   if is_sim else source.name),
+        "protocol": {"train_mode": cfg.train_mode if is_sim else None,
+                     "mode": cfg.mode if is_sim else None, "torque": cfg.torque,
+                     "calibration": cfg.calibration, "folds": folds},
+        "auc": out_cal if cfg.calibration == "wearer" else out_raw,
+        "auc_uncalibrated": out_raw, "auc_wearer_calibrated": out_cal,
+        "auc_per_wearer": per_w,
+        "conflict_kinds": {sc: [kinds[w, sc] for w in train_w] for sc in cfg.scenarios},
+        "validation_wearers": [source.wearer_ids[w] for w in train_w],
+        "folds": [[source.wearer_ids[w] for w in g] for g in groups],
+        "vae": vae_kw, "spec": spec_both.to_dict(),
+        "total_s": time.perf_counter() - t_start,
+        "machine": _machine(),
+    }
+
+
+def _kind_of(rec) -> str | None:
+    return rec.get("conflict_kind")
 
 
 def _figures(out: Path, roc, test, dets, spec_both, cfg, med=None) -> list[Path]:
