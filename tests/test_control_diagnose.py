@@ -156,3 +156,43 @@ def test_template_score_is_a_normalised_deviation():
     assert s1 == pytest.approx(2.0 + 2 * d * d / sigma ** 2, rel=0.2)
     raw = TemplateScore([1, 3], n_bins=20, window=400, normalise=False, warmup_s=0.0)
     assert raw.normalise is False
+
+
+def test_scale_k_g_with_w_closed_form():
+    """On the same open-loop frames the estimators and z do not depend on the command, so
+    after the start-up ramp the commands differ by exactly k_g (1 - w/w_nom) sat(z/phi_z)."""
+    from exohil.control._testbed import TwoLinkLeg
+    base = ControllerParams(K_v=8.0, k_g=2.0, phi_z=0.2, w_tau_s=0.0,
+                            safety=dataclasses.replace(ControllerParams().safety,
+                                                       torque_limit=1e6))
+    q0 = np.array([0.2, 0.4])
+    ctls = [build_controller("normative", TwoLinkLeg(), None, reference=ConstantReference(q0),
+                             params=dataclasses.replace(base, scale_k_g_with_w=f))
+            for f in (False, True)]
+    frame = SensorFrame.zeros(2)
+    frame.q[:] = q0
+    frame.theta[:] = q0
+    outs = [np.zeros(2), np.zeros(2)]
+    for c in ctls:
+        c.reset(frame)
+        c.set_score(c.params.weight.score_at(1.2))     # w = 1.2 (w_tau_s = 0: at once)
+    checked, biggest = 0, 0.0
+    for k in range(600):
+        t = (k + 1) * 1e-3
+        frame.t_s = t
+        frame.q[:] = q0 + 0.1 * np.sin(2 * np.pi * 1.5 * t) * np.array([0.5, 1.0])
+        defl = 2e-3 * np.sin(2 * np.pi * 3.0 * t)
+        frame.theta[:] = frame.q + defl
+        frame.tau_spring[:] = 635.0 * defl
+        for c, o in zip(ctls, outs, strict=True):
+            c.step(frame, 1e-3, o)
+        if k > 300:
+            c0 = ctls[0]
+            assert c0.w == pytest.approx(1.2, rel=1e-12)
+            np.testing.assert_allclose(ctls[1].z, c0.z, rtol=0, atol=1e-15)
+            sat = np.clip(c0.z / 0.2, -1.0, 1.0)
+            expected = 2.0 * (1.0 - 1.2 / c0.params.weight.w_nominal) * sat
+            np.testing.assert_allclose(outs[1] - outs[0], expected, rtol=0, atol=1e-10)
+            checked += 1
+            biggest = max(biggest, float(np.max(np.abs(expected))))
+    assert checked > 250 and biggest > 0.1

@@ -215,6 +215,7 @@ class ImpedanceController(Controller):
         P[K.P_SCALE_KZ] = float(p.scale_K_z_with_w)
         P[K.P_INV_WNOM] = self._inv_w_nom
         P[K.P_KG] = p.k_g
+        P[K.P_SCALE_KG] = float(p.scale_k_g_with_w)
         P[K.P_PHIZ] = p.phi_z
         P[K.P_RATE_TERM] = float(p.qdd_r_rate_term)
         P[K.P_KT] = p.transparent_gain

@@ -48,8 +48,8 @@ N_W = 16
 # P entries
 (P_L, P_QDLIM, P_DT_DM_A, P_DU_A, P_HP_A, P_W, P_WD, P_ACTIVE_TR, P_ALL_ACT, P_SCALE_KZ,
  P_INV_WNOM, P_KG, P_PHIZ, P_RATE_TERM, P_KT, P_AFF, P_UF_FF, P_HP_ON, P_DAMP, P_WALL_K,
- P_WALL_D, P_PENDING, P_RAMP_T, P_SWITCH_S, P_DU_STARTED, P_SATURATED) = range(26)
-N_P = 26
+ P_WALL_D, P_PENDING, P_RAMP_T, P_SWITCH_S, P_DU_STARTED, P_SATURATED, P_SCALE_KG) = range(27)
+N_P = 27
 
 # DOB buffer rows (DisturbanceObserver._W)
 D_A, D_ETA, D_TAU, D_B, D_R, D_T = range(6)
@@ -312,6 +312,8 @@ def law_step(M, C, g, th, X, ref, MB, V, W, P, dt, out):  # noqa: N803
                 v = v * kzs
             u[i] = -(v + th[i])
         kg = P[P_KG]
+        if P[P_SCALE_KG] != 0.0:
+            kg = kg * kzs
         if kg > 0.0:
             phi = P[P_PHIZ]
             for i in range(n):

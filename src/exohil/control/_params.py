@@ -225,6 +225,10 @@ class ControllerParams:
         Impedance-vector gain (N*m*s/rad): paper 25.
     scale_K_z_with_w : bool
         Use ``K_z(t) = K_z w(s) / w_nominal`` (departure, see module docstring).
+    scale_k_g_with_w : bool
+        Scale the robust term likewise, ``k_g(t) = k_g w / w_nominal`` (departure; with
+        ``scale_K_z_with_w`` alone the unscaled ``k_g / phi_z = 2.5 N*m*s/rad`` is 46 % of
+        ``K_z(t)`` at ``w = 0.6``).
     K_v : float or None
         Fast-term gain of eq. uf; None = ``2 zeta_bl sqrt(K B)`` (see module docstring).
     zeta_bl : float
@@ -300,6 +304,7 @@ class ControllerParams:
     K_v: float | tuple | None = None
     zeta_bl: float = 0.7
     scale_K_z_with_w: bool = False
+    scale_k_g_with_w: bool = False
     k_g: float = 0.5
     phi_z: float = 0.2
     beta: float = 50.0
@@ -375,7 +380,8 @@ class ControllerParams:
         1563 saturated ticks, ``python -m exohil.control.diagnose --hold-w 0.6
         [--no-scale-kz]``; at the nominal weight it changes nothing)."""
         base = dict(K_z=18.0, beta=100.0, latency_s=1.5e-3, qdd_r_rate_term=False,
-                    scale_K_z_with_w=True, safety=SafetyParams(speed_limit_factor=1.25))
+                    scale_K_z_with_w=True, scale_k_g_with_w=True,
+                    safety=SafetyParams(speed_limit_factor=1.25))
         base.update(kw)
         return cls(**base)
 

@@ -214,6 +214,8 @@ def main(argv=None) -> int:
                          "(the torque-speed envelope never binds)")
     ap.add_argument("--no-scale-kz", action="store_true",
                     help="ControllerParams.scale_K_z_with_w=False")
+    ap.add_argument("--no-scale-kg", action="store_true",
+                    help="ControllerParams.scale_k_g_with_w=False")
     ap.add_argument("--hold-w", type=float, default=None,
                     help="instead: a holding conflict with w forced to this value while "
                          "held (oracle score), z before / during / after")
@@ -237,6 +239,8 @@ def main(argv=None) -> int:
                   deflection_resolution_rad=2.0 * math.pi / 2 ** 22)
     if a.no_scale_kz:
         kw["scale_K_z_with_w"] = False
+    if a.no_scale_kg:
+        kw["scale_k_g_with_w"] = False
     p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
     if a.hold_w is not None:
         from exohil.control._simstudy import default_cohort, sim_hold_at_weight
