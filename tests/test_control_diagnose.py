@@ -65,7 +65,7 @@ def test_band_rms_parseval():
 def test_module_entry_point_json(capsys, monkeypatch, cohort):
     import exohil.control._simstudy as ss
     monkeypatch.setattr(ss, "default_cohort", lambda: cohort)
-    assert main(["--seconds", "3", "--heel-strike-delay", "0", "--json"]) == 0
+    assert main(["--seconds", "4", "--heel-strike-delay", "0", "--json"]) == 0
     import json
     d = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(d) >= {"metrics", "terms", "band_edges_hz", "unsaturated_view"}
@@ -196,3 +196,17 @@ def test_scale_k_g_with_w_closed_form():
             checked += 1
             biggest = max(biggest, float(np.max(np.abs(expected))))
     assert checked > 250 and biggest > 0.1
+
+
+def test_bad_inputs_raise_parameter_errors():
+    from exohil.control._simstudy import TemplateScore, sim_hold_at_weight
+    with pytest.raises(ParameterError):
+        residual_diagnosis(seconds=3.0, skip_s=2.0)
+    with pytest.raises(ParameterError):
+        residual_diagnosis(seconds=float("nan"))
+    with pytest.raises(ParameterError):
+        TemplateScore([1, 3], n_bins=0)
+    with pytest.raises(ParameterError):
+        TemplateScore([1, 3], std_floor_nm=0.0)
+    with pytest.raises(ParameterError):
+        sim_hold_at_weight(None, 2.5)

@@ -155,6 +155,14 @@ class TemplateScore:
     def __init__(self, joints_idx, n_bins: int = 50, window: int = 50, dt: float = 1e-3,
                  *, normalise: bool = True, std_floor_nm: float = 0.5,
                  warmup_s: float = 1.0):
+        from exohil.errors import ParameterError
+        if int(n_bins) < 1 or int(window) < 1:
+            raise ParameterError(f"TemplateScore needs n_bins >= 1 and window >= 1, got "
+                                 f"{n_bins}, {window}")
+        if not (math.isfinite(std_floor_nm) and std_floor_nm > 0 and math.isfinite(warmup_s)
+                and warmup_s >= 0):
+            raise ParameterError(f"TemplateScore needs std_floor_nm > 0 and warmup_s >= 0, "
+                                 f"got {std_floor_nm}, {warmup_s}")
         self.idx = np.asarray(joints_idx, dtype=int)
         self.n_bins = int(n_bins)
         self.sum = np.zeros((self.n_bins, self.idx.size))
@@ -274,10 +282,15 @@ def sim_hold_at_weight(dataset, w: float, wearer=0, *, seconds: float = 16.0,
     the hold, the mean ``w`` while held, saturated ticks and faults."""
     from exohil.control._weighting import WeightParams
     from exohil.dynamics import SEAParams
+    from exohil.errors import ParameterError
     from exohil.sim import simulate
     p = params if params is not None else ControllerParams.simulator(
         motor_damping=SEAParams().damping_nms_per_rad)
     wp: WeightParams = p.weight
+    if not (isinstance(w, (int, float)) and math.isfinite(w) and 0 < w <= wp.w_nominal):
+        raise ParameterError(f"sim_hold_at_weight: w must be in (0, {wp.w_nominal:.3f}] (the "
+                             f"weight range; values below the floor {wp.w_floor} act as the "
+                             f"floor), got {w!r}")
     probe = simulate(dataset, wearer, "walking", "fixed_impedance", conflict="holding",
                      severity=severity, seconds=seconds, seed=seed,
                      control_params=dataclasses.replace(p, fixed_w=wp.w_nominal))

@@ -115,7 +115,15 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     from exohil.control._params import ControllerParams
     from exohil.control._simstudy import default_cohort
     from exohil.dynamics import SEAParams
+    from exohil.errors import ParameterError
     from exohil.sim import simulate
+    for name, v in (("seconds", seconds), ("skip_s", skip_s), ("pad_s", pad_s)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ParameterError(f"residual_diagnosis: {name} must be a finite number >= 0, "
+                                 f"got {v!r}")
+    if seconds < skip_s + 2.0:
+        raise ParameterError(f"residual_diagnosis: seconds ({seconds}) must be at least "
+                             f"skip_s + 2 s ({skip_s + 2.0}) for the band estimates")
     ds = default_cohort() if dataset is None else dataset
     sea = SEAParams() if sea is None else sea
     if params is None:
