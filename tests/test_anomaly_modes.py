@@ -244,3 +244,11 @@ def test_validation_uses_only_the_training_wearers():
     assert res["auc"] == res["auc_wearer_calibrated"]
     with pytest.raises(ParameterError, match="folds"):
         anomaly_bench.run_validation(cfg, folds=1)
+
+
+def test_benchmark_timing_runs_an_observer_model(det2):
+    """The benchmark's timing pushes tau_hat too (an observer model needs it)."""
+    X = windows(SPEC2, n=300, seed=5)
+    t = anomaly_bench._timing(det2, X[:1], reps=3)
+    assert set(t) == {"score_window_numpy_us", "score_window_torch_us", "push_us"}
+    assert all(math.isfinite(v) for d in t.values() for v in d.values())

@@ -236,7 +236,7 @@ def _timing(det: VAEDetector, X: np.ndarray, reps: int) -> dict:
     t_push = np.empty(n)
     for k in range(n):
         t0 = time.perf_counter()
-        sc.push(tau, q, 0.1 * k)
+        sc.push(tau, q, 0.1 * k, tau)          # tau_hat read only by an observer model
         t_push[k] = time.perf_counter() - t0
     us = 1e6
     return {"score_window_numpy_us": {"median": float(np.median(t_np) * us),
