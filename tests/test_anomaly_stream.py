@@ -133,8 +133,11 @@ def test_no_allocation_per_update_after_warm_up():
     finally:
         tracemalloc.stop()
     assert sc.n_scores - n0 == 100
-    # Nothing is kept per update (2000 updates; a few bytes of int objects may change size),
-    # and the transient peak (interpreter bookkeeping of the calls) stays below the size of
-    # one window array.
-    assert after - before < 128, (before, after)
+    # Nothing is kept per update or per score: 2000 updates and 100 scores would leave at
+    # least 2000 * 32 B (or 100 * 32 B) behind. What may differ is a few bytes of int objects
+    # and one 120 B block numpy's np.take(..., out=) keeps between calls (traced: freed in
+    # the warm-up, re-allocated in the measured loop, depending on the test order), so the
+    # bound is 1 KB, far below either. The transient peak (interpreter bookkeeping of the
+    # calls) stays below the size of one window array.
+    assert after - before < 1024, (before, after)
     assert peak - before < spec.n_inputs * 8, (before, peak)
