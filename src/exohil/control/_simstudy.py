@@ -212,7 +212,9 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     driven by the detector's score (or the stand-in :class:`TemplateScore`), calibrated with
     :func:`calibrate_score_scaling` on a conflict-free run at the nominal weight and, with
     ``conflict_calibration``, a labelled holding conflict of seed ``seed + 1`` (its median
-    score maps to the midpoint ``w = 1``; without it ``3x`` the normal 99 % quantile does).
+    score maps to the midpoint ``w = 1``; without it, or when that median does not exceed the
+    normal 99 % quantile (a detector that does not separate the hold; reported as
+    ``calibration["conflict_median_over_normal_q99"]``), ``3x`` the normal 99 % quantile does).
 
     Returns a dict for :func:`exohil.control._figure.plot_impedance_figure`: ``t``,
     ``score_cal``, ``w``, ``z`` (N, n_actuated: ``qd - qd_r`` of eq. vectorz from the true
@@ -253,6 +255,14 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
                   & np.isfinite(cc.score))
             if np.count_nonzero(kc) > 100:
                 conflict_scores = cc.score[kc][::10]
+    separation = None
+    if conflict_scores is not None:
+        # a detector that does not score the labelled hold above the normal 99 % quantile
+        # cannot be calibrated on it: fall back to the ratio rule and say so
+        q99 = float(np.quantile(raw[np.isfinite(raw)], 0.99))
+        separation = float(np.median(conflict_scores)) / q99 if q99 > 0 else math.nan
+        if not separation > 1.0:
+            conflict_scores = None
     scaling = calibrate_score_scaling(raw, p0.weight, conflict_scores=conflict_scores)
     p = dataclasses.replace(p0, score_scaling=scaling)
     log = simulate(dataset, wearer, "walking", "normative", conflict="holding",
@@ -269,7 +279,8 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
             "hold": (float(c["onset_s"]), float(c["end_s"])),
             "z_labels": [f"z {log.joints[i]}" for i in act],
             "calibration": {"gain": scaling.gain, "offset": scaling.offset,
-                            "conflict_scores": conflict_scores is not None},
+                            "conflict_scores": conflict_scores is not None,
+                            "conflict_median_over_normal_q99": separation},
             "stand_in": detector is None, "metrics": log.metrics}
 
 

@@ -145,6 +145,7 @@ def _stage_impedance(ctx: Pipeline) -> dict:
             "w_min_hold": float(w[hold].min()) if hold.any() else None,
             "z_rms_normal": float(np.sqrt(np.mean(z[normal] ** 2))) if normal.any() else None,
             "z_rms_hold": float(np.sqrt(np.mean(z[hold] ** 2))) if hold.any() else None,
+            "calibration": log["calibration"],
             "figures": {"Fig. 12 analogue: calibrated anomaly score, impedance scaling w(s) "
                         "and impedance vector z through a holding conflict (shaded).":
                         _rel(ctx, fig)},
@@ -152,7 +153,18 @@ def _stage_impedance(ctx: Pipeline) -> dict:
                 "Normative walking of wearer 0 on the simulator; a holding conflict (an "
                 "external torque resisting the knee) is applied between the shaded times. "
                 "The trained VAE scores the robot's own signals; the score is calibrated on "
-                "conflict-free walking so that w(s) sits at its nominal value there."]}
+                "conflict-free walking so that w(s) sits at its nominal value there"
+                + (", and on a labelled hold of another seed (its median score maps to w = 1)."
+                   if log["calibration"]["conflict_scores"] else
+                   "; the labelled hold of another seed was not used for the calibration "
+                   "because the detector does not score it above the normal 99 % quantile "
+                   f"(median / quantile = {_ratio_text(log['calibration'])}), so 3x "
+                   "that quantile maps to w = 1.")]}
+
+
+def _ratio_text(calibration: dict) -> str:
+    r = calibration.get("conflict_median_over_normal_q99")
+    return "n/a" if r is None else f"{r:.2f}"
 
 
 def _replay_mcap(ctx: Pipeline, result: dict) -> str:
