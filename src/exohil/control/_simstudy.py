@@ -108,17 +108,22 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
 class DetectorScore:
     """``score_fn`` for :func:`exohil.sim.simulate` from a trained anomaly detector
     (:func:`exohil.learning.anomaly.load_detector`) through its
-    :class:`~exohil.learning.anomaly.StreamingScorer`: pushes the sensor frame and the
-    controller's reference phase every tick, returns the new raw score when one is emitted
-    (NaN windows are passed on: the controller maps NaN to the floor of ``w``)."""
+    :class:`~exohil.learning.anomaly.StreamingScorer`: pushes the sensor frame and the gait
+    phase every tick, returns the new raw score when one is emitted (NaN windows are passed
+    on: the controller maps NaN to the floor of ``w``). The phase is the one the detector was
+    trained on: the adaptive oscillator on the measured ``phase_joint`` angle
+    (:class:`exohil.learning._anomaly_source.EncoderPhase`), not the controller's reference
+    phase (which is phase-locked to the detected heel strikes and is a different signal)."""
 
-    def __init__(self, detector, joints, dt: float = 1e-3):
+    def __init__(self, detector, joints, dt: float = 1e-3, phase_joint: str = "knee_l"):
+        from exohil.learning._anomaly_source import EncoderPhase
         from exohil.learning.anomaly import StreamingScorer
         self.scorer = StreamingScorer(detector, dt, joints=tuple(joints))
+        self.phase = EncoderPhase(dt)
+        self._i = list(joints).index(phase_joint)
 
     def __call__(self, controller, frame, t_s):
-        ref = getattr(controller, "reference", None)
-        phase = float(getattr(ref, "phase", 0.0))
+        phase = self.phase.push(float(frame.q[self._i]))
         if self.scorer.push(frame.tau_spring, frame.q, phase):
             return self.scorer.score
         return None

@@ -78,8 +78,9 @@ def _stage_anomaly(ctx: Pipeline) -> dict:
     figdir = ctx.out / "figures" / "anomaly"
     (ctx.out / "models").mkdir(exist_ok=True)
     model = ctx.out / "models" / "anomaly.npz"
-    # the benchmark's multimodal detector (trained on the training wearers' normal
-    # transparent-mode walking) is the one the controller uses downstream
+    # the benchmark's multimodal detector (trained on the training wearers' normal walking
+    # in the benchmark's recording mode, assisted by default, all five tasks) is the one the
+    # controller uses downstream
     bench = run_benchmark(QUICK if cfg.quick else FULL, out_dir=figdir, dataset=cohort,
                           model_out=model)
     summary = {"trained_on": "the benchmark's training wearers",

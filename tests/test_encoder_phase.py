@@ -1,0 +1,70 @@
+"""The gait phase the detector is trained on is the phase its live consumers push."""
+
+import math
+
+import numpy as np
+import pytest
+
+from exohil.control._simstudy import DetectorScore
+from exohil.errors import ParameterError
+from exohil.learning._anomaly_source import EncoderPhase, oscillator_phase
+
+
+def _knee(t):
+    return 0.6 * np.sin(2 * np.pi * 0.9 * t) + 0.15 * np.sin(2 * np.pi * 1.8 * t + 1.0)
+
+
+def test_phase_locks_to_the_gait_frequency_and_survives_nan():
+    dt = 1e-3
+    t = np.arange(0, 20, dt)
+    q = _knee(t)
+    q[12000:12020] = np.nan
+    ph = oscillator_phase(q, dt)
+    assert np.all(np.isfinite(ph)) and ph.min() >= 0 and ph.max() < 2 * np.pi
+    # after lock-in the unwrapped phase advances at 2 pi * 0.9 rad/s (within 3 %)
+    u = np.unwrap(ph)
+    rate = (u[19000] - u[14000]) / 5.0
+    assert rate == pytest.approx(2 * np.pi * 0.9, rel=0.03)
+
+
+def test_streaming_tracker_matches_the_batch_phase():
+    dt = 1e-3
+    q = _knee(np.arange(0, 3, dt))
+    tr = EncoderPhase(dt)
+    live = np.array([tr.push(float(v)) for v in q])
+    assert np.array_equal(live, oscillator_phase(q, dt))
+    with pytest.raises(ParameterError):
+        EncoderPhase(0.0)
+
+
+class _Recorder:
+    def __init__(self):
+        self.phases = []
+        self.score = math.nan
+
+    def push(self, tau, q, phase):
+        self.phases.append(phase)
+        return False
+
+
+class _Frame:
+    def __init__(self, q):
+        self.q = q
+        self.tau_spring = np.zeros_like(q)
+
+
+class _Ctrl:
+    class reference:  # noqa: N801 - a stand-in whose phase must NOT be used
+        phase = 123.0
+
+
+def test_detector_score_pushes_the_encoder_phase_not_the_reference_phase():
+    joints = ("hip_l", "knee_l", "hip_r", "knee_r")
+    dt = 1e-3
+    q = _knee(np.arange(0, 2, dt))
+    ds = DetectorScore.__new__(DetectorScore)
+    ds.scorer, ds.phase, ds._i = _Recorder(), EncoderPhase(dt), joints.index("knee_l")
+    for k, v in enumerate(q):
+        frame = _Frame(np.array([0.1, v, -0.1, 0.0]))
+        assert ds(_Ctrl(), frame, k * dt) is None
+    assert np.array_equal(np.array(ds.scorer.phases), oscillator_phase(q, dt))
