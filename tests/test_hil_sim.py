@@ -162,6 +162,22 @@ def test_simulator_session_and_failed_evaluations(cohort, tmp_path):
     assert res["max_switch_step_rad"] < 1e-9
 
 
+def test_recheck_walks_each_profile_again_and_ranks_a_distorted_one_worse(cohort):
+    from exohil.learning._bo_surrogate import sampled_gait_weights
+    from exohil.runtime.hil_session import recheck_profiles
+    ev = _evaluator(cohort, seconds=25.0)
+    mask = ev.dmp.mask(10)
+    x0 = sampled_gait_weights(ev.wearer, ev.dmp, mask, 0)
+    bad = x0.copy()
+    bad[mask] *= 1.5                         # a much larger swing than the wearer's own
+    rc = recheck_profiles(ev, {"start_weights": x0, "best_weights": bad}, 2, strides=2)
+    assert set(rc) == {"start", "best", "best_minus_start"}
+    assert rc["start"]["n_ok"] == rc["best"]["n_ok"] == 2
+    assert rc["best"]["mean"] > 1.5 * rc["start"]["mean"] > 0
+    d = np.subtract(rc["best"]["costs"], rc["start"]["costs"])
+    assert rc["best_minus_start"]["mean"] == pytest.approx(d.mean())
+
+
 def test_vae_score_through_streaming_scorer(cohort):
     from exohil.learning.anomaly import VAEDetector, WindowSpec, build_features, make_windows
     from exohil.sim import simulate

@@ -94,6 +94,9 @@ def personalize(
     anomaly_model: Path = typer.Option(None, "--anomaly-model", help="With --evaluator "
                                        "simulator: VAE file for the score (default: the "
                                        "stand-in score)."),
+    recheck: int = typer.Option(0, "--recheck", help="With --evaluator simulator: walk the "
+                                "start and the best profiles N more times each afterwards "
+                                "(mean/SD of J: is the best a lucky window?)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run saved in --out."),
     from_backup: bool = typer.Option(False, "--from-backup",
                                      help="With --resume: use the last good state (.bak)."),
@@ -114,12 +117,20 @@ def personalize(
                                            resume=resume, use_backup=from_backup,
                                            translator=translator, progress=advance,
                                            evaluator=evaluator,
-                                           anomaly_model=anomaly_model))
+                                           anomaly_model=anomaly_model,
+                                           recheck=recheck))
     for r in results:
         say(f"lambda={r['lambda']:g}: {r['n_evaluations']} evaluations, best cost "
             f"{r['best_cost']:.5g} (start {r['start_cost']:.5g}), converged={r['converged']}, "
             f"evaluator={r['evaluator']}, {r['simulated_minutes']:.1f} simulated min in "
             f"{r['wall_s']:.0f} s wall")
+        rc = r.get("recheck")
+        if rc:
+            say("  recheck J (mean +/- SD): " + ", ".join(
+                f"{k} {rc[k]['mean']:.5g} +/- {rc[k]['sd']:.2g}" for k in
+                ("start", "best", "model_best") if k in rc)
+                + f"; best - start {rc['best_minus_start']['mean']:.3g} "
+                  f"(SE {rc['best_minus_start']['se']:.2g})")
     table = None
     if len(results) > 1:
         from exohil.runtime.hil_session import plot_lambda_sweep, sweep_summary

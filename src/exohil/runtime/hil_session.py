@@ -303,6 +303,42 @@ class HILSession:
                 "model_best_profile": profile_metrics(q)}
 
 
+def recheck_profiles(ev, res: dict, n: int, strides: int = 6) -> dict:
+    """Walk the start, best-observed and model-best weights of a session result ``n`` times
+    each (interleaved, each window ``strides`` measured strides after a cross-faded switch,
+    plus the optimiser's stride as in a session) on evaluator ``ev``; J per window.
+
+    Returns ``{name: {"mean", "sd", "n_ok", "costs"}}`` and ``"best_minus_start"`` (mean
+    difference and its standard error, J units)."""
+    from exohil.learning.hil_cost import hil_cost
+
+    profiles = {"start": res["start_weights"], "best": res["best_weights"]}
+    if res.get("model_best_weights") is not None:
+        profiles["model_best"] = res["model_best_weights"]
+    costs = {k: [] for k in profiles}
+    for _ in range(int(n)):
+        for name, w in profiles.items():
+            q = ev.desired(np.asarray(w, dtype=np.float64))
+            r = ev.walk(np.broadcast_to(q, (strides,) + q.shape), blend=0.1)
+            c = hil_cost(r["q_d"], r["q"], r["s"], ev.lam) if r["status"] == "ok" else math.nan
+            costs[name].append(float(c))
+            ev.walk(q[None], record=False)
+    out = {}
+    for name, c in costs.items():
+        a = np.asarray(c)
+        ok = a[np.isfinite(a)]
+        out[name] = {"mean": float(ok.mean()) if ok.size else math.nan,
+                     "sd": float(ok.std(ddof=1)) if ok.size > 1 else math.nan,
+                     "n_ok": int(ok.size), "costs": [None if not math.isfinite(v) else v
+                                                     for v in c]}
+    d = np.asarray(costs["best"]) - np.asarray(costs["start"])
+    d = d[np.isfinite(d)]
+    out["best_minus_start"] = {
+        "mean": float(d.mean()) if d.size else math.nan,
+        "se": float(d.std(ddof=1) / math.sqrt(d.size)) if d.size > 1 else math.nan}
+    return out
+
+
 def sweep_summary(results: list[dict]) -> list[dict]:
     """Per lambda of a sweep: amplitude (range, deg) and roughness (RMS 2nd difference over
     the 101-sample cycle, mrad) of the optimised knee profile, mean of the two knees, next to
@@ -323,6 +359,13 @@ def sweep_summary(results: list[dict]) -> list[dict]:
                "wall_s": r["wall_s"], "converged": r["converged"],
                "start_cost": r["start_cost"], "best_cost": r["best_cost"],
                "best_is_start": bool(np.array_equal(r["best_weights"], r["start_weights"]))}
+        rc = r.get("recheck")
+        if rc:
+            for name in ("start", "best", "model_best"):
+                if name in rc:
+                    row[f"recheck_{name}_cost"] = rc[name]["mean"]
+                    row[f"recheck_{name}_sd"] = rc[name]["sd"]
+            row["recheck_best_minus_start"] = rc["best_minus_start"]
         for name, key in (("best", "best_profile"), ("model_best", "model_best_profile"),
                           ("start", "start_profile"), ("wearer", "wearer_profile")):
             row[f"{name}_amplitude_deg"], row[f"{name}_roughness_mrad"] = mets(r, key)
@@ -381,7 +424,7 @@ def run_personalize(*, cohort=None, wearer: int = 0, lam: float = 0.5, minutes: 
                     out, seed: int = 0, resume: bool = False, use_backup: bool = False,
                     optimizer_kw: dict | None = None, translator=None, progress=None,
                     evaluator: str = "surrogate", anomaly_model=None,
-                    evaluator_kw: dict | None = None) -> dict:
+                    evaluator_kw: dict | None = None, recheck: int = 0) -> dict:
     """``exohil personalize``: one session for one wearer and lambda; returns the result.
 
     ``evaluator="surrogate"``: ``cohort`` None uses the surrogate held-out wearers
@@ -392,6 +435,11 @@ def run_personalize(*, cohort=None, wearer: int = 0, lam: float = 0.5, minutes: 
     this wearer) or the stand-in; ``evaluator_kw`` go to the evaluator (e.g. ``conflict``).
     ``translator``: a file of :func:`exohil.learning.translator.save_translators`; the
     optimised walking weights are then translated to its tasks (``result["translation"]``).
+    ``recheck`` > 0 (simulator only): afterwards the start, best-observed and model-best
+    profiles are walked again ``recheck`` times each, interleaved, on a fresh walk of the same
+    wearer (another noise seed), ``result["recheck"]`` = mean / SD of J per profile: whether
+    the "best" is better than the start or a lucky window (a best-of-N observation is biased
+    low).
     """
     from exohil.data import Dataset
     from exohil.learning._bo_surrogate import (
@@ -403,6 +451,9 @@ def run_personalize(*, cohort=None, wearer: int = 0, lam: float = 0.5, minutes: 
     from exohil.learning.bayesopt import HILBayesOpt
 
     lam = check_lambda(lam)
+    recheck = int(recheck)
+    if recheck < 0:
+        raise ParameterError(f"recheck must be >= 0, got {recheck}")
     if evaluator not in EVALUATORS:
         raise ParameterError(f"evaluator must be one of {EVALUATORS}, got {evaluator!r}")
     if anomaly_model is not None and evaluator != "simulator":
@@ -445,6 +496,12 @@ def run_personalize(*, cohort=None, wearer: int = 0, lam: float = 0.5, minutes: 
     if resume:
         session.load_progress()
     res = session.run(progress=progress)
+    if recheck and evaluator == "simulator":
+        ev2 = SimulatorEvaluator(ds, int(wearer), lam, dmp=dmp, detector=det,
+                                 seed=seed + 1000,
+                                 seconds=recheck * 3 * 8 * 1.5 * ev.wearer.stride_time_s + 60,
+                                 **(evaluator_kw or {}))
+        res["recheck"] = recheck_profiles(ev2, res, recheck)
     res["translation"] = _translate(translator, np.asarray(res["best_weights"]))
     atomic_write_text(out / "result.json", json.dumps(res))
     return res
