@@ -57,8 +57,11 @@ def main(argv=None) -> dict:
 
     import torch
     torch.set_num_threads(1)
+    from exohil.learning._bo_bench import _limit_blas_threads
     from exohil.learning.bayesopt import HILBayesOpt
     from exohil.learning.optimizers import AuthorsBayesOpt
+
+    _limit_blas_threads()  # one BLAS / OpenMP thread for scikit-learn's GP too (bayes_opt)
 
     x0, f, rng = _problem(args.dim, args.obs)
     # exohil: cold (fresh model) and warm (after a tell) proposals

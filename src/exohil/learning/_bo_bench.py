@@ -51,6 +51,8 @@ def _limit_blas_threads() -> None:
     """One BLAS/OpenMP thread per worker (scikit-learn's GP in bayes_opt, numpy): with
     ``n_jobs`` workers each spawning a thread per core the machine is oversubscribed."""
     try:
+        # threadpoolctl limits the libraries already loaded: load scikit-learn's (bayes_opt)
+        import sklearn.gaussian_process  # noqa: F401
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
         return
