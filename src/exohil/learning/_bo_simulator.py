@@ -20,8 +20,9 @@ and returns the samples of the window at 1 kHz:
   Fourier truncation of :class:`~exohil.control.CycleReference`, 25 harmonics here);
 - ``q``: the *measured* knee angles (encoder frame, noise and quantisation on);
 - ``s``: the anomaly score of the robot's own signals: with a detector, the VAE through
-  :class:`~exohil.learning.anomaly.StreamingScorer` (spring torque, joint angle, the
-  controller's phase; one score every ``stride_s`` of the model, held in between; NaN before
+  :class:`~exohil.learning.anomaly.StreamingScorer` (spring torque, joint angle, and the
+  gait phase the detector was trained on: the adaptive oscillator on the measured left knee,
+  :class:`~exohil.learning._anomaly_source.EncoderPhase`; one score every ``stride_s`` of the model, held in between; NaN before
   the first full window, so those samples are dropped by J); **without a detector a stand-in**
   ``s = ||tau_hat_knees||^2 / tau_ref^2`` (the observer's interaction-torque estimate,
   tau_ref = 100 N*m so that both terms of J are of the same order at the start, low-passed
@@ -238,8 +239,13 @@ class SimulatorEvaluator:
         self.detector = detector
         self.scorer = None
         if detector is not None:
+            from exohil.learning._anomaly_source import EncoderPhase
             from exohil.learning.anomaly import StreamingScorer
             self.scorer = StreamingScorer(detector, dt, joints=self.joints)
+            # the phase the detector was trained on (adaptive oscillator on the measured left
+            # knee), not the controller's heel-strike-locked reference phase
+            self.encoder_phase = EncoderPhase(dt)
+            self._i_phase = list(self.joints).index("knee_l")
             self.threshold = float(getattr(detector, "threshold_", math.inf))
         self.score_source = "vae" if detector is not None else "stand-in"
         self.score_conflict = bool(score_conflict) and detector is not None
@@ -314,7 +320,8 @@ class SimulatorEvaluator:
             # this tick belongs to the window once the first queued cycle runs
             measuring = start_wrap <= ref.wraps <= target
             if scorer is not None:
-                if scorer.push(frame.tau_spring, frame.q, ref.phase):
+                phase = self.encoder_phase.push(float(frame.q[self._i_phase]))
+                if scorer.push(frame.tau_spring, frame.q, phase):
                     self._s = scorer.score
                     if measuring:
                         n_sc += 1
