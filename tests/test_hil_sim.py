@@ -187,11 +187,13 @@ def test_vae_score_through_streaming_scorer(cohort):
     X = make_windows(build_features(log.tau_spring_meas[:, k], log.q_meas[:, k],
                                     2 * np.pi * log.phase, spec), spec)
     det = VAEDetector(spec, hidden=16, latent=4, epochs=3, seed=0).fit(X)
-    ev = _evaluator(cohort, detector=det, seconds=8.0)
+    ev = _evaluator(cohort, detector=det, seconds=12.0)
     assert ev.score_source == "vae"
+    # the unmeasured warm-up walked before the first evaluation
+    assert ev.sim_time_s >= 3.0
     r = ev.walk(_cycles(ev.wearer.q_h, 3))
     s = r["s"]
-    assert np.isfinite(s).mean() > 0.7                 # NaN only before the first window
+    assert np.isfinite(s).all()                        # full windows from the first sample
     assert np.all(s[np.isfinite(s)] >= 0)
     # held between scores: about one new value per 100 ms
     n_changes = np.count_nonzero(np.diff(s[np.isfinite(s)]))

@@ -197,11 +197,16 @@ class SimulatorEvaluator:
     score_conflict : bool
         With a detector: mark a window ``"conflict"`` when most of its scores exceed the
         detector's threshold.
+    warmup_s : float
+        With a detector: seconds of unmeasured walking (the wearer's own cycle) before the
+        first evaluation, for the phase tracker and the scorer's first windows (counted in
+        ``sim_time_s``).
     """
 
     def __init__(self, dataset, wearer, lam: float, *, dmp, detector=None, seed: int = 0,
                  seconds: float = 900.0, noise: bool = True, conflict=None,
-                 severity="medium", dt: float = 1e-3, score_conflict: bool = False):
+                 severity="medium", dt: float = 1e-3, score_conflict: bool = False,
+                 warmup_s: float = 3.0):
         from exohil.runtime.hil_session import wearer_from_dataset
         from exohil.sim import session as _session
 
@@ -256,6 +261,13 @@ class SimulatorEvaluator:
         self.ctrl.reset(backend.read())
         self.n_faults = 0
         self.sim_time_s = 0.0
+        if detector is not None and warmup_s > 0:
+            # walk the wearer's own cycle before the first evaluation, unmeasured, so the
+            # phase tracker has locked and the scorer holds full windows (the anomaly
+            # benchmark drops the first 3 s of every recording for the same reason); without
+            # it the first evaluation (the start profile) scored the lock-in transient
+            n = max(1, math.ceil(warmup_s / self.wearer.stride_time_s))
+            self.walk(np.repeat(self.wearer.q_h[None], n, axis=0), record=False)
 
     # ---------------------------------------------------------------------------------
     def desired(self, w) -> np.ndarray:
