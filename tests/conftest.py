@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -53,3 +54,25 @@ def kill_after_lines():
                 proc.wait(10)
 
     return run
+
+
+@pytest.fixture
+def traced_growth():
+    """``measure(tick, warm, n)``: call ``tick(k)`` for k < warm, then trace n more calls;
+    returns (retained bytes, peak bytes) above the traced baseline (allocation tests)."""
+
+    def measure(tick, warm: int = 300, n: int = 2000) -> tuple[int, int]:
+        for k in range(warm):
+            tick(k)
+        tracemalloc.start()
+        try:
+            base, _ = tracemalloc.get_traced_memory()
+            tracemalloc.reset_peak()
+            for k in range(warm, warm + n):
+                tick(k)
+            cur, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+        return cur - base, peak - base
+
+    return measure

@@ -6,7 +6,6 @@ tick, and its JIT compile cache."""
 from __future__ import annotations
 
 import math
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -128,7 +127,7 @@ def test_interpreted_kernels_equal_the_compiled_ones(monkeypatch):
     np.testing.assert_allclose(TH2, TH, rtol=0, atol=1e-11)
 
 
-def test_compiled_tick_with_cycle_reference_is_allocation_free():
+def test_compiled_tick_with_cycle_reference_is_allocation_free(traced_growth):
     """The benchmark's configuration (4 joints, Fourier cycle reference, default gains):
     after warm-up, 2000 ticks allocate nothing that stays, and peak < 2 kB."""
     dyn = TwoLinkLeg(legs=2)
@@ -149,17 +148,7 @@ def test_compiled_tick_with_cycle_reference_is_allocation_free():
         frame.heel_strike[0] = (k % 1100) == 0
         ctl.step(frame, 1e-3, out)
 
-    for k in range(300):
-        tick(k)
-    tracemalloc.start()
-    try:
-        base, _ = tracemalloc.get_traced_memory()
-        tracemalloc.reset_peak()
-        for k in range(300, 2300):
-            tick(k)
-        cur, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    assert cur - base < 512
-    assert peak - base < 2048
+    grown, peak = traced_growth(tick, 300, 2000)
+    assert grown < 512
+    assert peak < 2048
     assert np.all(np.isfinite(out))

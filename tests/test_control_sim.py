@@ -215,10 +215,9 @@ def test_cli_simulate_normative_json_and_figure(cohort, tmp_path):
     assert res.exit_code == 2
 
 
-def test_simulator_preset_step_is_allocation_free(models):
+def test_simulator_preset_step_is_allocation_free(models, traced_growth):
     """The options used on the simulator (latency prediction, motor damping, spring-rate
     feed-forward, no qdd_r rate term) keep the tick allocation-free."""
-    import tracemalloc
 
     from exohil.control import ConstantReference, build_controller
     from exohil.runtime.interfaces import SensorFrame
@@ -240,19 +239,9 @@ def test_simulator_preset_step_is_allocation_free(models):
         frame.tau_spring[1] = 635.0 * 1e-3
         ctl.step(frame, 1e-3, out)
 
-    for k in range(300):
-        tick(k)
-    tracemalloc.start()
-    try:
-        base, _ = tracemalloc.get_traced_memory()
-        tracemalloc.reset_peak()
-        for k in range(300, 2300):
-            tick(k)
-        cur, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    assert cur - base < 512
-    assert peak - base < 2048
+    grown, peak = traced_growth(tick, 300, 2000)
+    assert grown < 512
+    assert peak < 2048
     assert np.all(np.isfinite(out)) and ctl.fault == 0
 
 

@@ -4,8 +4,12 @@ import numpy as np
 import pytest
 
 from exohil.data.cohort import generate_cohort
-from exohil.learning.translator import load_translators, save_translators, train_translators, \
-    translate_walking
+from exohil.learning.translator import (
+    load_translators,
+    save_translators,
+    train_translators,
+    translate_walking,
+)
 from exohil.runtime.hil_session import run_personalize
 
 KNEES = ("knee_l", "knee_r")

@@ -22,7 +22,8 @@ and returns the samples of the window at 1 kHz:
 - ``s``: the anomaly score of the robot's own signals: with a detector, the VAE through
   :class:`~exohil.learning.anomaly.StreamingScorer` (spring torque, joint angle, and the
   gait phase the detector was trained on: the adaptive oscillator on the measured left knee,
-  :class:`~exohil.learning._anomaly_source.EncoderPhase`; one score every ``stride_s`` of the model, held in between; NaN before
+  :class:`~exohil.learning._anomaly_source.EncoderPhase`; one score every ``stride_s`` of the
+  model, held in between; NaN before
   the first full window, so those samples are dropped by J); **without a detector a stand-in**
   ``s = ||tau_hat_knees||^2 / tau_ref^2`` (the observer's interaction-torque estimate,
   tau_ref = 100 N*m so that both terms of J are of the same order at the start, low-passed

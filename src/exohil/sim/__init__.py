@@ -17,8 +17,14 @@ from exohil.sim._plant import Plant, PlantState
 from exohil.sim._wearer import VirtualWearer, WearerImpedance, WearerTrajectory
 from exohil.sim.baseline_control import JointPD, TransparentController, ZeroTorque
 from exohil.sim.sensors import SensorModel, SensorParams
-from exohil.sim.session import (MODES, SimulationLog, controller_for, make_backend, read_mcap,
-                                simulate)
+from exohil.sim.session import (
+                                MODES,
+                                SimulationLog,
+                                controller_for,
+                                make_backend,
+                                read_mcap,
+                                simulate,
+)
 
 __all__ = [
     "Plant", "PlantState", "VirtualWearer", "WearerImpedance", "WearerTrajectory",
