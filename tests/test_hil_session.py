@@ -137,3 +137,25 @@ def test_sweep_summary_amplitude_and_roughness_of_a_sine_cycle():
     assert rows[0]["wearer_amplitude_deg"] == pytest.approx(np.degrees(1.2))
     assert rows[0]["model_best_amplitude_deg"] is None      # no GP in these results
     assert not rows[0]["best_is_start"] and rows[1]["best_is_start"]
+
+
+def test_cli_halve_after(tmp_path):
+    """--halve-after reaches the optimiser: 0 never halves the box, 1 halves it after the
+    first evaluation without improvement; a negative value is refused with a message."""
+    from typer.testing import CliRunner
+
+    from exohil.cli import app
+    runner = CliRunner()
+    halvings = {}
+    for n in (0, 1):
+        res = runner.invoke(app, ["personalize", "--minutes", "2", "--halve-after", str(n),
+                                  "--out", str(tmp_path / f"h{n}"), "--json"])
+        assert res.exit_code == 0, res.output
+        out = json.loads(res.stdout.strip().splitlines()[-1])
+        halvings[n] = out["n_halvings"]
+        state = json.loads((tmp_path / f"h{n}" / "opt_state.json").read_text())["state"]
+        assert state["config"]["halve_after"] == n
+    assert halvings[0] == 0 and halvings[1] >= 1
+    res = runner.invoke(app, ["personalize", "--halve-after", "-1", "--out",
+                              str(tmp_path / "bad")])
+    assert res.exit_code != 0 and "--halve-after must be >= 0" in res.output

@@ -9,6 +9,7 @@ import typer
 
 from exohil.cli import app, benchmark_app
 from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress
+from exohil.errors import ParameterError
 
 
 @benchmark_app.command("hil")
@@ -97,6 +98,9 @@ def personalize(
     recheck: int = typer.Option(0, "--recheck", help="With --evaluator simulator: walk the "
                                 "start and the best profiles N more times each afterwards "
                                 "(mean/SD of J: is the best a lucky window?)."),
+    halve_after: int = typer.Option(10, "--halve-after", help="Halve the search box after "
+                                    "this many evaluations without improvement; 0 = never "
+                                    "(the session then walks all --minutes)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run saved in --out."),
     from_backup: bool = typer.Option(False, "--from-backup",
                                      help="With --resume: use the last good state (.bak)."),
@@ -107,6 +111,10 @@ def personalize(
     from exohil.runtime.hil_session import LAMBDA_SWEEP, run_personalize
 
     lams = LAMBDA_SWEEP if lam == "sweep" else (check_lambda(float(lam)),)
+    if halve_after < 0:
+        raise ParameterError(f"--halve-after must be >= 0, got {halve_after}. Fix: 0 never "
+                             "halves the box, N halves it after N evaluations without "
+                             "improvement.")
     results = []
     with progress_bar("HIL session", len(lams) * minutes * 60.0,
                       show_progress(json_out)) as advance:
@@ -118,7 +126,8 @@ def personalize(
                                            translator=translator, progress=advance,
                                            evaluator=evaluator,
                                            anomaly_model=anomaly_model,
-                                           recheck=recheck))
+                                           recheck=recheck,
+                                           optimizer_kw={"halve_after": halve_after}))
     for r in results:
         say(f"lambda={r['lambda']:g}: {r['n_evaluations']} evaluations, best cost "
             f"{r['best_cost']:.5g} (start {r['start_cost']:.5g}), converged={r['converged']}, "
