@@ -132,6 +132,16 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
                                                       "reference compensates (s; sim)."),
                   ideal: bool = typer.Option(False, help="Ideal (unquantised) sensors "
                                                          "(testbed)."),
+                  actuator: str | None = typer.Option(
+                      None, "--actuator",
+                      help="sim: named actuator classes instead of --B, e.g. "
+                           "gear100,gear70,gear50,gear70-30nm (B, torque and speed limits "
+                           "together; exohil.dynamics.sea.ACTUATOR_CLASSES)."),
+                  gains: str | None = typer.Option(
+                      None, "--gains",
+                      help="sim: preset (the simulator preset, K_v follows B) or actuator "
+                           "(ControllerParams.for_actuator); default actuator with "
+                           "--actuator, else preset."),
                   json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Closed-loop metrics vs beta and B (tables of docs/control.md)."""
     from exohil.control._study import sweep
@@ -144,18 +154,40 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
         from exohil.control._simstudy import sim_sweep
         secs = 30.0 if seconds is None else seconds
         ds = _cohort(cohort)
-        with progress_bar("beta x B", len(b) * len(B), show_progress(json)) as advance:
+        names = None if actuator is None else [x.strip() for x in actuator.split(",")
+                                               if x.strip()]
+        n_cases = len(B) if names is None else len(names)
+        with progress_bar("beta x B", len(b) * n_cases, show_progress(json)) as advance:
             rows = sim_sweep(ds, b, B, seconds=secs, seed=seed, progress=advance,
-                             heel_strike_delay_s=hs_delay)
-        say("| beta | B (kg m^2) | K_v | impedance residual | observer error | transparent: "
-            "tau_e off/on | cuff torque off/on | saturated ticks | faults |")
-        say("|---|---|---|---|---|---|---|---|---|")
-        for r in rows:
-            say(f"| {r['beta']:g} | {r['B_kgm2']:g} | {r['K_v']:.2f} | "
-                f"{100 * r['impedance_residual_ratio']:.0f} % | "
-                f"{100 * r['dob_error_ratio']:.1f} % | {r['transparent_tau_e_ratio']:.2f}x | "
-                f"{r['transparent_tau_int_ratio']:.2f}x | {r['saturated_ticks']} | "
-                f"{','.join(r['faults']) or 0} |")
+                             heel_strike_delay_s=hs_delay, actuators=names, gains=gains)
+        if names is None:
+            say("| beta | B (kg m^2) | K_v | impedance residual | observer error | "
+                "transparent: tau_e off/on | cuff torque off/on | saturated ticks | faults |")
+            say("|---|---|---|---|---|---|---|---|---|")
+            for r in rows:
+                say(f"| {r['beta']:g} | {r['B_kgm2']:g} | {r['K_v']:.2f} | "
+                    f"{100 * r['impedance_residual_ratio']:.0f} % | "
+                    f"{100 * r['dob_error_ratio']:.1f} % | "
+                    f"{r['transparent_tau_e_ratio']:.2f}x | "
+                    f"{r['transparent_tau_int_ratio']:.2f}x | {r['saturated_ticks']} | "
+                    f"{','.join(r['faults']) or 0} |")
+        else:
+            say("| actuator | beta | B (kg m^2) | K_v | K_z | impedance residual | "
+                "observer error | tau_e off / on (N*m) | cuff torque off / on (N*m) | "
+                "saturated ticks | faults |")
+            say("|---|---|---|---|---|---|---|---|---|---|---|")
+            for r in rows:
+                tr = r["transparency"]
+                off, on = tr["motors_off"], tr["transparent"]
+                say(f"| {r['actuator']} | {r['beta']:g} | {r['B_kgm2']:.4f} | "
+                    f"{r['K_v']:.2f} | {r['K_z']:.1f} | "
+                    f"{100 * r['impedance_residual_ratio']:.0f} % | "
+                    f"{100 * r['dob_error_ratio']:.1f} % | "
+                    f"{off['tau_e_rms_nm']:.2f} / {on['tau_e_rms_nm']:.2f} = "
+                    f"{r['transparent_tau_e_ratio']:.2f}x | "
+                    f"{off['tau_int_rms_nm']:.2f} / {on['tau_int_rms_nm']:.2f} = "
+                    f"{r['transparent_tau_int_ratio']:.2f}x | {r['saturated_ticks']} | "
+                    f"{','.join(r['faults']) or 0} |")
         if json:
             emit_json({"plant": "exohil.sim", "seconds": secs, "heel_strike_delay_s": hs_delay,
                        "joints": rows[0][

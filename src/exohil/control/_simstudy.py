@@ -42,14 +42,16 @@ def _sea(B: float | None):
 
 def transparency(dataset, wearer=0, *, seconds: float = 30.0, seed: int = 0,
                  B: float | None = None, actuated=("knee_l", "knee_r"),
-                 skip_s: float = 2.0) -> dict:
+                 skip_s: float = 2.0, sea=None) -> dict:
     """Transparent mode vs motors off: RMS of ``tau_e`` and of the cuff torque ``tau_int``
-    on the actuated joints (N*m) and the ratios motors-off / transparent."""
+    on the actuated joints (N*m) and the ratios motors-off / transparent. ``sea``
+    (``SEAParams``) overrides ``B``."""
     from exohil.sim import simulate
     out = {}
+    sea = _sea(B) if sea is None else sea
     for mode in ("transparent", "motors_off"):
         log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed,
-                       sea=_sea(B), actuated=actuated)
+                       sea=sea, actuated=actuated)
         k = log.t >= log.t[0] + skip_s
         cols = [log.joints.index(j) for j in actuated]
         out[mode] = {"tau_e_rms_nm": _rms(log.tau_e[k][:, cols]),
@@ -62,10 +64,12 @@ def transparency(dataset, wearer=0, *, seconds: float = 30.0, seed: int = 0,
 
 def closed_loop(dataset, wearer=0, *, mode: str = "normative", seconds: float = 30.0,
                 seed: int = 0, B: float | None = None, params: ControllerParams | None = None,
-                control_model: str = "exo", **kw) -> dict:
-    """One closed-loop run; returns the issue-5 metrics of :func:`exohil.sim.simulate`."""
+                control_model: str = "exo", sea=None, **kw) -> dict:
+    """One closed-loop run; returns the issue-5 metrics of :func:`exohil.sim.simulate`.
+    ``sea`` (``SEAParams``) overrides ``B``."""
     from exohil.sim import simulate
-    log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed, sea=_sea(B),
+    sea = _sea(B) if sea is None else sea
+    log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
                    control_params=params, control_model=control_model, **kw)
     m = log.metrics
     keys = ("impedance_residual_ratio", "dob_error_ratio", "w_min", "nan_commands",
@@ -76,30 +80,48 @@ def closed_loop(dataset, wearer=0, *, mode: str = "normative", seconds: float = 
 def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
               Bs: Sequence[float] = (0.0526, 0.1), *, seconds: float = 30.0, seed: int = 0,
               params: ControllerParams | None = None,
-              progress: Callable[[int], None] | None = None, **kw) -> list[dict]:
-    """Normative closed loop for every (beta, B) and transparency for every B.
+              progress: Callable[[int], None] | None = None,
+              actuators: Sequence[str] | None = None, gains: str | None = None,
+              **kw) -> list[dict]:
+    """Normative closed loop for every (beta, actuator) and transparency for every actuator.
 
+    The actuators are the rotor inertias ``Bs`` (``SEAParams(inertia_kgm2=B)``, torque and
+    speed limits of the default class) or, when ``actuators`` is given, named classes of
+    :func:`exohil.dynamics.sea.actuator_class` (B, torque and speed limits together).
     ``params`` (default :meth:`ControllerParams.simulator` with the SEA's motor damping):
     the base gains; ``beta`` is replaced and ``K_v`` follows ``B`` (``2 zeta_bl sqrt(K B)``).
-    ``**kw`` go to :func:`exohil.sim.simulate` (e.g. ``heel_strike_delay_s=0``).
-    Returns one row per (beta, B).
+    ``gains``: ``"preset"`` keeps the base's other gains, ``"actuator"`` re-derives them with
+    :meth:`ControllerParams.for_actuator`; default ``"actuator"`` with ``actuators``, else
+    ``"preset"`` (the former behaviour). ``**kw`` go to :func:`exohil.sim.simulate` (e.g.
+    ``heel_strike_delay_s=0``). Returns one row per (actuator, beta).
     """
+    from exohil.dynamics.sea import actuator_class
+    from exohil.errors import ParameterError
+    gains = gains or ("actuator" if actuators is not None else "preset")
+    if gains not in ("preset", "actuator"):
+        raise ParameterError(f"gains must be 'preset' or 'actuator', got {gains!r}")
+    cases = ([(name, actuator_class(name)) for name in actuators] if actuators is not None
+             else [(None, _sea(B)) for B in Bs])
     rows = []
-    tr_cache: dict = {}
-    for B in Bs:
-        sea = _sea(B)
+    for name, sea in cases:
         base = params if params is not None else ControllerParams.simulator(
             motor_damping=sea.damping_nms_per_rad)
-        if B not in tr_cache:
-            tr_cache[B] = transparency(dataset, seconds=seconds, seed=seed, B=B)
+        if gains == "actuator":
+            base = ControllerParams.for_actuator(sea, base)
+        tr = transparency(dataset, seconds=seconds, seed=seed, sea=sea)
         for beta in betas:
             p = dataclasses.replace(base, beta=float(beta))
-            m = closed_loop(dataset, seconds=seconds, seed=seed, B=B, params=p, **kw)
-            tr = tr_cache[B]
+            m = closed_loop(dataset, seconds=seconds, seed=seed, sea=sea, params=p, **kw)
             kv = 2.0 * p.zeta_bl * math.sqrt(sea.K * sea.B) if p.K_v is None else p.K_v
-            rows.append({"beta": float(beta), "B_kgm2": float(sea.B), "K_v": float(kv),
-                         **m, "transparent_tau_e_ratio": tr["tau_e_ratio"],
-                         "transparent_tau_int_ratio": tr["tau_int_ratio"]})
+            row = {} if name is None else {"actuator": name}
+            row.update({"beta": float(beta), "B_kgm2": float(sea.B), "K_v": float(kv),
+                        "K_z": p.K_z, "deflection_jerk_psd": p.deflection_jerk_psd,
+                        "torque_limit_nm": sea.torque_limit_nm,
+                        "speed_limit_rad_s": sea.speed_limit_rad_s, **m,
+                        "transparent_tau_e_ratio": tr["tau_e_ratio"],
+                        "transparent_tau_int_ratio": tr["tau_int_ratio"],
+                        "transparency": {k: tr[k] for k in ("transparent", "motors_off")}})
+            rows.append(row)
             if progress is not None:
                 progress(1)
     return rows

@@ -29,6 +29,7 @@ nothing in the control loop changes. Run it as ``python -m exohil.control.diagno
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 
@@ -210,6 +211,14 @@ def main(argv=None) -> int:
     ap.add_argument("--heel-strike-delay", type=float, default=None,
                     help="s; default: the simulator's (30 ms)")
     ap.add_argument("--B", type=float, default=None, help="rotor inertia, kg*m^2")
+    ap.add_argument("--actuator", default=None,
+                    help="a named actuator class (exohil.dynamics.sea.ACTUATOR_CLASSES: "
+                         "gear100, gear70, gear50, gear70-30nm)")
+    ap.add_argument("--gains", choices=("preset", "actuator"), default=None,
+                    help="preset: the simulator preset's K_z and deflection filter (tuned "
+                         "for the default class; K_v follows B); actuator: re-derived by "
+                         "ControllerParams.for_actuator. Default: actuator with --actuator, "
+                         "else preset")
     ap.add_argument("--uf-highpass", type=float, default=0.0,
                     help="ControllerParams.uf_highpass_rad_s")
     ap.add_argument("--latency", type=float, default=None,
@@ -231,11 +240,13 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     from exohil.control._params import ControllerParams
     from exohil.dynamics import SEAParams
+    from exohil.dynamics.sea import actuator_class
     from exohil.sim.sensors import SensorParams
     sea_kw = {} if a.B is None else {"inertia_kgm2": a.B}
     if a.no_envelope:
         sea_kw.update(speed_limit_rad_s=30.0, torque_limit_nm=100.0)
-    sea = SEAParams(**sea_kw)
+    sea = SEAParams(**sea_kw) if a.actuator is None else dataclasses.replace(
+        actuator_class(a.actuator), **sea_kw)
     kw = {"uf_highpass_rad_s": a.uf_highpass}
     if a.latency is not None:
         kw["latency_s"] = a.latency
@@ -250,7 +261,12 @@ def main(argv=None) -> int:
     if a.no_scale_kg:
         kw["scale_k_g_with_w"] = False
     p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
+    gains = a.gains or ("actuator" if a.actuator is not None else "preset")
+    if gains == "actuator":
+        p = ControllerParams.for_actuator(sea, p)
     if a.hold_w is not None:
+        if a.actuator is not None or a.B is not None:
+            ap.error("--hold-w runs the default actuator class; drop --actuator / --B")
         from exohil.control._simstudy import default_cohort, sim_hold_at_weight
         print(json.dumps(sim_hold_at_weight(default_cohort(), a.hold_w, seed=a.seed,
                                             params=p)))

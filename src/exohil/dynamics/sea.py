@@ -22,6 +22,30 @@ datasheet; put your own actuator's numbers into :meth:`SEAParams.from_actuator`.
 - u limit 0.4 N*m x 100 x 0.75 efficiency = 30 N*m at the joint;
 - speed limit 8500 rpm / 100 = 8.9 rad/s at the joint side;
 - D = 0.1 N*m*s/rad at the joint side (order of magnitude of harmonic-drive viscous loss).
+
+Named actuator classes (:data:`ACTUATOR_CLASSES`, :func:`actuator_class`), for studies of the
+SEA's bandwidth (issue 5: "show how the results depend on B"). They are built with
+:meth:`SEAParams.from_actuator` from the same motor and component-set figures as the default,
+only the gear ratio changing, so B, the torque limit and the speed limit change together
+(B ~ N^2, u_max ~ N, speed ~ 1/N):
+
+======================  ========  ===========  =========  ===========  ==================
+name                    ratio N   B (kg m^2)   u_max      speed        sqrt(K/B) (rad/s)
+======================  ========  ===========  =========  ===========  ==================
+``gear100`` (default)   100       0.0526       30 N*m     8.9 rad/s    110
+``gear70``              70        0.0258       21 N*m     12.7 rad/s   157
+``gear50``              50        0.0131       15 N*m     17.8 rad/s   220
+``gear70-30nm``         70        0.0258       30 N*m     12.7 rad/s   157
+======================  ========  ===========  =========  ===========  ==================
+
+``gear100`` is exactly ``SEAParams()`` (``from_actuator`` with the same figures gives
+B = 0.05260000000000001, one rounding step away, so the class returns the default object).
+``gear70-30nm`` is a *hypothetical* class: the gear-70 class with the motor's short-term peak
+torque raised from 0.4 to 0.4 x 100 / 70 = 0.57 N*m (a stronger winding or a higher current
+limit of the same frame, rotor inertia unchanged), so that it keeps the default's 30 N*m at
+the joint; it separates the effect of B and the speed limit from that of the torque limit
+and is not a checked catalogue combination. Changing the default class would move every
+module's measured numbers; these classes are for studies only.
 """
 
 from __future__ import annotations
@@ -34,7 +58,7 @@ import numpy as np
 from exohil.errors import ParameterError
 
 __all__ = ["SEAParams", "PAPER_STIFFNESS_NM_PER_RAD", "REVIEWER_INERTIA_KGM2",
-           "DEFAULT_ACTUATOR"]
+           "DEFAULT_ACTUATOR", "ACTUATOR_CLASSES", "actuator_class"]
 
 #: The paper's spring stiffness, Sec. VIII ("The spring stiffness of each SEA was 635 Nm").
 PAPER_STIFFNESS_NM_PER_RAD = 635.0
@@ -171,3 +195,39 @@ class SEAParams:
             raise ParameterError(f"link_inertia must be > 0 (kg*m^2), got {link_inertia!r}")
         w = np.sqrt(self.stiffness_nm_per_rad * (1.0 / self.inertia_kgm2 + 1.0 / j))
         return float(w) if w.ndim == 0 else w
+
+
+#: Named actuator classes (module docstring): name -> (gear ratio, motor peak torque N*m,
+#: description). Every other figure is the default class's (:data:`DEFAULT_ACTUATOR`).
+ACTUATOR_CLASSES: dict[str, tuple[float, float, str]] = {
+    "gear100": (100.0, DEFAULT_ACTUATOR["motor_peak_torque_nm"],
+                "the default class (SEAParams()): EC-4pole 30 class motor, ratio 100"),
+    "gear70": (70.0, DEFAULT_ACTUATOR["motor_peak_torque_nm"],
+               "the default motor and component set with ratio 70"),
+    "gear50": (50.0, DEFAULT_ACTUATOR["motor_peak_torque_nm"],
+               "the default motor and component set with ratio 50"),
+    "gear70-30nm": (70.0, DEFAULT_ACTUATOR["motor_peak_torque_nm"] * 100.0 / 70.0,
+                    "hypothetical: ratio 70 with the motor's peak torque raised so that the "
+                    "joint keeps 30 N*m (same rotor inertia)"),
+}
+
+
+def actuator_class(name: str) -> SEAParams:
+    """The :class:`SEAParams` of a named actuator class (see :data:`ACTUATOR_CLASSES`).
+
+    ``"gear100"`` returns ``SEAParams()`` itself; the others are
+    :meth:`SEAParams.from_actuator` with the default class's motor and component-set figures
+    and the class's gear ratio and motor peak torque.
+    """
+    if not isinstance(name, str) or name not in ACTUATOR_CLASSES:
+        raise ParameterError(f"unknown actuator class {name!r}; use one of "
+                             f"{', '.join(ACTUATOR_CLASSES)}")
+    if name == "gear100":
+        return SEAParams()
+    ratio, peak, _ = ACTUATOR_CLASSES[name]
+    a = DEFAULT_ACTUATOR
+    return SEAParams.from_actuator(
+        rotor_inertia_kgm2=a["rotor_inertia_kgm2"], gear_inertia_kgm2=a["gear_inertia_kgm2"],
+        gear_ratio=ratio, motor_torque_limit_nm=peak,
+        motor_speed_limit_rad_s=a["max_input_speed_rpm"] * 2.0 * math.pi / 60.0,
+        efficiency=a["efficiency"], damping_nms_per_rad=a["damping_nms_per_rad"])
