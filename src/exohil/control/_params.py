@@ -404,8 +404,8 @@ class ControllerParams:
         (``link_inertia_kgm2``, default the simulator's exo knee link, 0.0262 kg*m^2):
 
         .. math::
-            K_z = K_{z,0}\,\frac{m + B}{m + B_0},\qquad
-            q_{\delta} = q_{\delta,0}\, r^6,\qquad K_v = 2\zeta_{bl}\sqrt{K B}
+            K_z = K_{z,0}\\,\\frac{m + B}{m + B_0},\\qquad
+            q_{\\delta} = q_{\\delta,0}\\, r^6,\\qquad K_v = 2\\zeta_{bl}\\sqrt{K B}
 
         - ``K_z``: the z loop's bandwidth ``K_z / (M + B)`` is kept (it is limited by the
           1-2 ms of sensor latency and the velocity estimate, which do not change with the
@@ -424,7 +424,9 @@ class ControllerParams:
         For ``B == B_0`` the result equals ``base`` exactly (both factors are 1.0).
         """
         from exohil.dynamics import SEAParams
-        spec = sea_spec(sea, 1)
+        if sea is None:
+            raise ParameterError("for_actuator needs the SEA's parameters (SEAParams)")
+        spec = sea_spec(sea, len(sea) if isinstance(sea, (list, tuple)) else 1)
         B = float(spec.B[0])
         if np.any(spec.B != B):
             raise ParameterError("for_actuator needs one rotor inertia for all joints")
