@@ -70,9 +70,9 @@ def test_for_actuator_is_exactly_the_preset_for_the_default_class():
 def test_for_actuator_rule_closed_form(name):
     sea = actuator_class(name)
     p = ControllerParams.for_actuator(sea)
-    m, B = 0.0262, sea.B
-    # z-loop bandwidth K_z / (m + B) kept at the default class's 18 / (m + B0)
-    assert p.K_z / (m + B) == pytest.approx(18.0 / (m + B0), rel=1e-12)
+    B = sea.B
+    # K_z proportional to B (K_z / B kept at the default class's 18 / B0)
+    assert p.K_z / B == pytest.approx(18.0 / B0, rel=1e-12)
     # Kalman bandwidth ~ psd^(1/6) moved with the SEA mode sqrt(K/B)
     assert (p.deflection_jerk_psd / 1e4) ** (1 / 6) == pytest.approx(math.sqrt(B0 / B),
                                                                        rel=1e-12)
@@ -87,11 +87,12 @@ def test_for_actuator_rule_closed_form(name):
 
 def test_for_actuator_per_joint_and_bad_inputs():
     sea = actuator_class("gear50")
-    p = ControllerParams.for_actuator(sea, ControllerParams(K_z=(10.0, 20.0)),
-                                      link_inertia_kgm2=0.0)
+    p = ControllerParams.for_actuator(sea, ControllerParams(K_z=(10.0, 20.0)))
     assert p.K_z == pytest.approx((10.0 * sea.B / B0, 20.0 * sea.B / B0), rel=1e-12)
     with pytest.raises(ParameterError):
-        ControllerParams.for_actuator(sea, link_inertia_kgm2=-1.0)
+        ControllerParams.for_actuator(sea, reference_inertia_kgm2=-1.0)
+    with pytest.raises(ParameterError):
+        ControllerParams.for_actuator(None)
     with pytest.raises(ParameterError):
         ControllerParams.for_actuator([SEAParams(), sea])      # two different B
 

@@ -45,10 +45,7 @@ from exohil.errors import ParameterError
 
 MODES: tuple[str, ...] = ("transparent", "normative", "optimised", "fixed_impedance")
 
-#: The simulator's exo knee link inertia about the knee (kg*m^2): ``M_exo`` at the knee of
-#: :func:`exohil.sim.session.exo_links_model` for the documented cohort (0.02617, constant
-#: in q), rounded; used by :meth:`ControllerParams.for_actuator`.
-SIM_KNEE_LINK_INERTIA_KGM2 = 0.0262
+
 
 
 def boundary_layer_eigenvalues(K, B, K_v) -> np.ndarray:
@@ -393,35 +390,36 @@ class ControllerParams:
 
     @classmethod
     def for_actuator(cls, sea, base: ControllerParams | None = None, *,
-                     link_inertia_kgm2: float = SIM_KNEE_LINK_INERTIA_KGM2,
                      reference_inertia_kgm2: float | None = None) -> ControllerParams:
         """Gains re-derived for an actuator of rotor inertia ``B`` from ``base`` (default
         :meth:`simulator` with the SEA's motor damping), which is tuned for the default
         class ``B_0`` (``reference_inertia_kgm2``, default ``SEAParams().inertia_kgm2``).
 
         The rule (docs/control.md, "Actuator classes"), with ``r = sqrt(B_0 / B)`` the ratio
-        of the SEA modes ``sqrt(K/B)`` and ``m`` the link inertia behind the spring
-        (``link_inertia_kgm2``, default the simulator's exo knee link, 0.0262 kg*m^2):
+        of the SEA modes ``sqrt(K/B)``:
 
         .. math::
-            K_z = K_{z,0}\\,\\frac{m + B}{m + B_0},\\qquad
+            K_z = K_{z,0}\\,\\frac{B}{B_0},\\qquad
             q_{\\delta} = q_{\\delta,0}\\, r^6,\\qquad K_v = 2\\zeta_{bl}\\sqrt{K B}
 
-        - ``K_z``: the z loop's bandwidth ``K_z / (M + B)`` is kept (it is limited by the
-          1-2 ms of sensor latency and the velocity estimate, which do not change with the
-          actuator); with the preset's fixed ``K_z = 18`` the gear-70 class's z loop runs at
-          ``18 / 0.052 = 350 rad/s`` instead of 228.
         - ``deflection_jerk_psd`` (``q_delta``): the bandwidth of the steady-state Kalman
           filter of a constant-acceleration model scales as ``psd^(1/6)``, so ``r^6`` moves
           the deflection-rate estimator of eq. uf with the SEA mode. With the fixed density
           its lag at the faster SEA mode undamps it (gear 70 with the preset's gains: a
-          35-60 Hz oscillation, 5878 of 10000 ticks saturated).
+          35-60 Hz oscillation, 17858 of 30000 ticks saturated).
+        - ``K_z`` (empirical, measured on two wearers): proportional to ``B``. The
+          bandwidth-keeping form ``K_z (m + B) / (m + B_0)`` (m = 0.026 kg*m^2, the exo knee
+          link; 11.9 for the gear-70 class) left a 14-35 Hz oscillation on wearer 0 of the
+          10-wearer cohort (residual 135 %); ``K_z = 9`` gave 51 % there and 62 % on the
+          1-wearer cohort. With the preset's fixed ``K_z = 18`` the z loop of a lighter
+          rotor is faster still (``K_z / (m + B)`` = 350 rad/s at gear 70, 228 at gear 100),
+          against unchanged 1-2 ms of sensor latency.
         - ``K_v`` already follows ``B`` (``K_v=None``); ``beta``, ``latency_s``, the joint
           estimators and ``dob_jerk_psd`` are kept: they depend on the sensors and the exo's
           links, not on the actuator (measured: beta, the latency prediction and the DOB's
           velocity filter do not remove the gear-50 class's oscillation).
 
-        For ``B == B_0`` the result equals ``base`` exactly (both factors are 1.0).
+        For ``B == B_0`` the result is ``base`` itself (both factors are 1).
         """
         from exohil.dynamics import SEAParams
         if sea is None:
@@ -432,15 +430,13 @@ class ControllerParams:
             raise ParameterError("for_actuator needs one rotor inertia for all joints")
         B0 = (SEAParams().inertia_kgm2 if reference_inertia_kgm2 is None
               else float(reference_inertia_kgm2))
-        m = float(link_inertia_kgm2)
-        if not (math.isfinite(m) and m >= 0 and math.isfinite(B0) and B0 > 0):
-            raise ParameterError(f"for_actuator needs link_inertia_kgm2 >= 0 and "
-                                 f"reference_inertia_kgm2 > 0, got {m}, {B0}")
+        if not (math.isfinite(B0) and B0 > 0):
+            raise ParameterError(f"for_actuator needs reference_inertia_kgm2 > 0, got {B0}")
         if base is None:
             base = cls.simulator(motor_damping=float(getattr(sea, "damping_nms_per_rad", 0.0)))
         if B == B0:
             return base
-        kz = np.asarray(base.K_z, dtype=float) * ((m + B) / (m + B0))
+        kz = np.asarray(base.K_z, dtype=float) * (B / B0)
         kz = float(kz) if kz.ndim == 0 else tuple(float(x) for x in kz)
         return dataclasses.replace(base, K_z=kz,
                                    deflection_jerk_psd=base.deflection_jerk_psd * (B0 / B) ** 3)
