@@ -28,6 +28,9 @@ def train_anomaly(
                              "(the robot assists, as in use) | transparent."),
     torque: str = typer.Option("spring", help="Torque channels: spring | dob | spring+dob "
                                "(dob = the controller's disturbance observer; normative only)."),
+    template: str = typer.Option("none", help="Phase-template deviation channels: none | "
+                                 "torque | torque+angle (the model carries the cohort's "
+                                 "population template; calibrate_wearer_stream per wearer)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Train the VAE conflict detector on normal recordings of a cohort (all five tasks)."""
@@ -41,7 +44,7 @@ def train_anomaly(
                                            stride_s=stride_s, feature_rate_hz=feature_rate_hz,
                                            seconds=seconds, epochs=epochs, seed=seed,
                                            source=source, progress=adv, mode=mode,
-                                           torque=torque)
+                                           torque=torque, template=template)
     det.save(out)
     summary["model"] = str(out)
     if json_:
@@ -67,6 +70,9 @@ def benchmark_anomaly(
     torque: str = typer.Option("spring", help="Torque channels: spring | dob | spring+dob."),
     calibration: str = typer.Option("wearer", help="wearer (score / the held-out wearer's "
                                     "normal median) | none (raw score)."),
+    template: str = typer.Option("none", help="Phase-template deviation channels: none | "
+                                 "torque | torque+angle (templates from each wearer's "
+                                 "normal walking)."),
     validate: bool = typer.Option(False, "--validate", help="Instead: k-fold validation over "
                                   "the training wearers only (how the settings were chosen)."),
     folds: int = typer.Option(4, help="Folds of --validate."),
@@ -89,7 +95,8 @@ def benchmark_anomaly(
     )
 
     cfg = replace(QUICK if quick else FULL, seed=seed, source=source, mode=mode,
-                  train_mode=train_mode, torque=torque, calibration=calibration)
+                  train_mode=train_mode, torque=torque, calibration=calibration,
+                  template=template)
     if window_s is not None:
         cfg = replace(cfg, window_s=window_s)
     check_config(cfg)
@@ -109,7 +116,8 @@ def benchmark_anomaly(
          * len(cfg.test_tasks) + cfg.n_test + 3)
     with progress_bar("benchmark anomaly", n, show_progress(json_)) as adv:
         res = run_benchmark(cfg, out_dir=out, progress=adv)
-    say(f"source: {res['source']}; torque {torque}, calibration {calibration}")
+    say(f"source: {res['source']}; torque {torque}, calibration {calibration}, "
+        f"template {template}")
     say(f"{'scenario':<18}{'both':>8}{'torque':>8}{'encoder':>9}{'pca':>8}{'iforest':>9}"
         "   (AUC, medium severity)")
     for sc, v in res["auc"].items():

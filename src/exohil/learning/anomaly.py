@@ -50,8 +50,9 @@ from exohil.learning._anomaly_vae import WEIGHT_NAMES, NumpyVAE, net_from_weight
 
 __all__ = [
     "INPUTS", "TORQUE_SOURCES", "CHANNEL_WEIGHTINGS", "MODEL_FORMAT", "MODEL_FORMAT_VERSION",
-    "QUANTILE_LEVELS", "MIN_CALIBRATION_WINDOWS",
-    "WindowSpec", "build_features", "make_windows", "window_labels", "window_end_index",
+    "QUANTILE_LEVELS", "MIN_CALIBRATION_WINDOWS", "TEMPLATES", "TEMPLATE_STD_FLOOR_NM",
+    "TEMPLATE_STD_FLOOR_RAD",
+    "WindowSpec", "PhaseTemplate", "fit_template", "phase_bins", "build_features", "make_windows", "window_labels", "window_end_index",
     "VAEDetector", "PCADetector", "IsolationForestDetector", "StreamingScorer",
     "load_detector",
 ]
@@ -61,6 +62,14 @@ INPUTS: tuple[str, ...] = ("both", "torque", "encoder")
 #: controller's disturbance-observer estimate tau_hat (impedance modes), or both.
 TORQUE_SOURCES: tuple[str, ...] = ("spring", "dob", "spring+dob")
 CHANNEL_WEIGHTINGS: tuple[str, ...] = ("none", "residual")
+#: Phase-template deviation channels (:class:`PhaseTemplate`): none (the paper's raw windows),
+#: the torque channels, or the torque and the angle channels.
+TEMPLATES: tuple[str, ...] = ("none", "torque", "torque+angle")
+#: Floors of the per-phase-bin standard deviation of a template (N*m for torques, rad for
+#: angles): a bin where normal walking hardly varies must not turn sensor noise into a conflict.
+TEMPLATE_STD_FLOOR_NM = 0.3
+TEMPLATE_STD_FLOOR_RAD = 0.01
+_TWO_PI = 2.0 * math.pi
 _SAVED_PARAMS = ("hidden", "latent", "epochs", "batch_size", "lr", "beta", "seed",
                  "validation_fraction", "channel_weighting")
 MODEL_FORMAT = "exohil-anomaly-vae"
@@ -100,6 +109,15 @@ class WindowSpec:
         (default, the only one before this option existed: model files without it read as
         "spring"), the disturbance-observer estimate ``tau_hat_<joint>`` of an impedance
         controller, or both (spring channels first).
+    template : {"none", "torque", "torque+angle"}
+        ``"none"`` (default; the paper's raw windows): the channels are the raw signals.
+        ``"torque"``: every torque channel is replaced by its phase-normalised deviation from
+        the wearer's normal-walking template, ``dev_<name> = (x - T(bin)) / S(bin)``
+        (:class:`PhaseTemplate`, eq. phase_template); ``"torque+angle"``: the angle
+        channels too. The phase channels stay raw. A departure from the paper (see
+        :class:`PhaseTemplate`); such a layout needs a template to build features or stream.
+    template_bins : int
+        Phase bins of the template (default 50, one per 2 % of the gait cycle).
     """
 
     window_s: float = 1.0
@@ -109,9 +127,18 @@ class WindowSpec:
     joints: tuple[str, ...] = ("knee_l", "knee_r")
     inputs: str = "both"
     torque: str = "spring"
+    template: str = "none"
+    template_bins: int = 50
 
     def __post_init__(self):
         object.__setattr__(self, "joints", tuple(str(j) for j in self.joints))
+        if self.template not in TEMPLATES:
+            raise ParameterError(f"WindowSpec.template must be one of {TEMPLATES}, "
+                                 f"got {self.template!r}")
+        tb = self.template_bins
+        if isinstance(tb, bool) or not isinstance(tb, (int, np.integer)) or tb < 1:
+            raise ParameterError(f"WindowSpec.template_bins must be an integer >= 1, got {tb!r}")
+        object.__setattr__(self, "template_bins", int(tb))
         for name in ("window_s", "stride_s", "sample_rate_hz", "feature_rate_hz"):
             v = float(getattr(self, name))
             object.__setattr__(self, name, v)
@@ -163,7 +190,22 @@ class WindowSpec:
 
     @property
     def channels(self) -> tuple[str, ...]:
-        """Channel names in column order."""
+        """Channel names in column order (templated channels named ``dev_<raw name>``)."""
+        tpl = set(self.template_channels)
+        return tuple(f"dev_{c}" if c in tpl else c for c in self.raw_channels)
+
+    @property
+    def template_channels(self) -> tuple[str, ...]:
+        """Raw names of the channels replaced by their template deviation, in column order
+        (empty for ``template="none"``, and for an encoder-only layout with "torque")."""
+        if self.template == "none":
+            return ()
+        keep = ("tau_",) if self.template == "torque" else ("tau_", "q_")
+        return tuple(c for c in self.raw_channels if c.startswith(keep))
+
+    @property
+    def raw_channels(self) -> tuple[str, ...]:
+        """Channel names of the raw signals in column order (before any template)."""
         tau = ()
         if self.torque in ("spring", "spring+dob"):
             tau += tuple(f"tau_spring_{j}" for j in self.joints)
@@ -190,6 +232,12 @@ class WindowSpec:
         """Length of a flattened window (network input size)."""
         return self.n_points * self.n_channels
 
+    def raw_layout(self) -> WindowSpec:
+        """The same layout without a template (the raw signals)."""
+        d = asdict(self)
+        d["template"] = "none"
+        return WindowSpec(**d)
+
     def with_inputs(self, inputs: str) -> WindowSpec:
         """The same geometry with another input selection."""
         d = asdict(self)
@@ -206,10 +254,167 @@ class WindowSpec:
         d = dict(d)
         d["joints"] = tuple(d["joints"])
         d.setdefault("torque", "spring")          # files written before the option existed
+        d.setdefault("template", "none")          # (idem)
+        d.setdefault("template_bins", 50)
         return cls(**d)
 
 
-def build_features(tau_spring, q, phase, spec: WindowSpec, tau_hat=None) -> np.ndarray:
+def phase_bins(phase, n_bins: int) -> np.ndarray:
+    """Template bin of each phase sample, (n,) int in [0, n_bins]; ``n_bins`` (one past the
+    last bin) marks a non-finite phase. Bin k covers phases [2 pi k / n_bins, 2 pi (k+1) /
+    n_bins) of any branch; the streaming scorer computes the same bin with the same float
+    operations."""
+    ph = np.asarray(phase, dtype=np.float64).reshape(-1)
+    ok = np.isfinite(ph)
+    b = np.full(ph.shape, n_bins, dtype=np.intp)
+    b[ok] = (np.mod(ph[ok], _TWO_PI) / _TWO_PI * n_bins).astype(np.intp) % n_bins
+    return b
+
+
+def _phase_bin(phase: float, n_bins: int) -> int:
+    """:func:`phase_bins` of one sample (hot path)."""
+    if not -math.inf < phase < math.inf:
+        return n_bins
+    return int((phase % _TWO_PI) / _TWO_PI * n_bins) % n_bins
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseTemplate:
+    """A wearer's normal signals per gait-phase bin: mean ``T`` and standard deviation ``S``.
+
+    eq. phase_template (exohil, not in the paper):
+
+    .. math:: d_c(t) = \\frac{x_c(t) - T_c(b(t))}{S_c(b(t))}, \\qquad
+              b(t) = \\lfloor n_{bins} \\, (\\phi(t) \\bmod 2\\pi) / 2\\pi \\rfloor
+
+    with ``T_c(b)`` and ``S_c(b)`` the mean and standard deviation of channel ``c`` over the
+    normal-walking samples whose phase falls in bin ``b`` (``S`` floored at
+    :data:`TEMPLATE_STD_FLOOR_NM` / :data:`TEMPLATE_STD_FLOOR_RAD`), and ``phi`` the
+    encoder-driven oscillator phase of the stream (what the robot observes, never the
+    wearer's intended phase). A departure from the paper's raw windows: the paper feeds the
+    VAE the raw torque and angle; a torque window of an assisted wearer is then dominated by
+    the wearer's own gait (how far it is from the robot's reference), and conflicts that
+    change the torque only at some phases (a hold, a stumble, a tremor) hide in it. Measured
+    in docs/anomaly.md. The same idea as the Fig. 12 stand-in score
+    (:class:`exohil.control._simstudy.TemplateScore`), here as input channels of the detector.
+
+    Attributes
+    ----------
+    channels : tuple of str
+        Raw channel names (``spec.raw_channels`` entries), column order of the arrays.
+    mean, std : array (n_bins, n_channels)
+        ``T`` and ``S`` (``std`` already floored, > 0).
+    kind : str
+        ``"wearer"`` (learned on one wearer's normal walking) or ``"population"`` (pooled
+        over the training wearers: the fallback a model file carries).
+    n_samples : int
+        Finite samples it was learned from.
+    """
+
+    channels: tuple
+    mean: np.ndarray
+    std: np.ndarray
+    kind: str = "wearer"
+    n_samples: int = 0
+
+    def __post_init__(self):
+        m = np.array(self.mean, dtype=np.float64, ndmin=2)
+        sd = np.array(self.std, dtype=np.float64, ndmin=2)
+        ch = tuple(str(c) for c in self.channels)
+        if m.shape != sd.shape or m.ndim != 2 or m.shape[1] != len(ch) or m.shape[0] < 1:
+            raise ParameterError(f"PhaseTemplate: mean {m.shape} and std {sd.shape} must both "
+                                 f"be (n_bins, {len(ch)} channels)")
+        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(sd)) and np.all(sd > 0)):
+            raise ParameterError("PhaseTemplate: mean must be finite and std finite and > 0")
+        m.setflags(write=False)
+        sd.setflags(write=False)
+        object.__setattr__(self, "channels", ch)
+        object.__setattr__(self, "mean", m)
+        object.__setattr__(self, "std", sd)
+        object.__setattr__(self, "kind", str(self.kind))
+        object.__setattr__(self, "n_samples", int(self.n_samples))
+
+    @property
+    def n_bins(self) -> int:
+        return int(self.mean.shape[0])
+
+    def subset(self, channels) -> PhaseTemplate:
+        """The template of some of its channels (in the given order); ModelMismatchError if
+        one is missing."""
+        channels = tuple(channels)
+        missing = [c for c in channels if c not in self.channels]
+        if missing:
+            raise ModelMismatchError(f"the phase template has channels {self.channels}, not "
+                                     f"{missing}")
+        idx = [self.channels.index(c) for c in channels]
+        return PhaseTemplate(channels, self.mean[:, idx], self.std[:, idx], self.kind,
+                             self.n_samples)
+
+    def deviation(self, values, phase) -> np.ndarray:
+        """eq. phase_template: ``(values - T(bin)) / S(bin)``, (n, n_channels); NaN where the
+        phase is not finite. ``values`` (n, n_channels) in :attr:`channels` order, ``phase``
+        (n,) rad."""
+        x = np.asarray(values, dtype=np.float64)
+        b = phase_bins(phase, self.n_bins)
+        if x.ndim != 2 or x.shape != (b.size, len(self.channels)):
+            raise ParameterError(f"PhaseTemplate.deviation: values {x.shape} must be "
+                                 f"(n_steps={b.size}, {len(self.channels)})")
+        mean, inv = self._extended()
+        return (x - mean[b]) * inv[b]
+
+    def _extended(self):
+        """(mean, 1 / std) with one extra row of NaN for the bin of a non-finite phase."""
+        nan = np.full((1, len(self.channels)), np.nan)
+        return (np.concatenate([self.mean, nan]), np.concatenate([1.0 / self.std, nan]))
+
+
+def _std_floor(name: str) -> float:
+    return TEMPLATE_STD_FLOOR_RAD if name.startswith("q_") else TEMPLATE_STD_FLOOR_NM
+
+
+def fit_template(tau_spring, q, phase, spec: WindowSpec, tau_hat=None, *,
+                 kind: str = "wearer") -> PhaseTemplate:
+    """Learn the :class:`PhaseTemplate` of ``spec.template_channels`` from normal walking.
+
+    Arguments as :func:`build_features` (one wearer's stream, or several concatenated for a
+    ``"population"`` template). Samples with a non-finite value or phase are skipped; a bin
+    with fewer than 2 samples gets the channel's mean and standard deviation over all
+    samples. Needs at least ``2 * spec.template_bins`` finite samples (ParameterError).
+    """
+    if spec.template == "none":
+        raise ParameterError("fit_template: the layout has no template (template='none')")
+    raw = spec.raw_layout()
+    F = build_features(tau_spring, q, phase, raw, tau_hat=tau_hat)
+    names = spec.template_channels
+    x = F[:, [raw.channels.index(c) for c in names]]
+    nb = spec.template_bins
+    b = phase_bins(phase, nb)
+    ok = (b < nb) & np.all(np.isfinite(x), axis=1)
+    x, b = x[ok], b[ok]
+    if x.shape[0] < 2 * nb:
+        raise ParameterError(f"fit_template needs at least {2 * nb} finite samples of normal "
+                             f"walking, got {x.shape[0]}. Fix: record a few more seconds")
+    cnt = np.bincount(b, minlength=nb).astype(np.float64)
+    k = x.shape[1]
+    sums = np.zeros((nb, k))
+    sq = np.zeros((nb, k))
+    np.add.at(sums, b, x)
+    mean_all = x.mean(axis=0)
+    np.add.at(sq, b, (x - mean_all) ** 2)
+    few = cnt < 2
+    c = np.where(few, 1.0, cnt)[:, None]
+    mean = sums / c
+    # variance about the bin mean from moments about the global mean (numerically safe)
+    var = np.maximum(sq / c - (mean - mean_all) ** 2, 0.0)
+    mean[few] = mean_all
+    var[few] = x.var(axis=0)
+    floor = np.array([_std_floor(n) for n in names])
+    std = np.maximum(np.sqrt(var), floor)
+    return PhaseTemplate(names, mean, std, kind, int(x.shape[0]))
+
+
+def build_features(tau_spring, q, phase, spec: WindowSpec, tau_hat=None,
+                   template: PhaseTemplate | None = None) -> np.ndarray:
     """Per-sample feature matrix in the column order of ``spec.channels``.
 
     Parameters
@@ -224,11 +429,31 @@ def build_features(tau_spring, q, phase, spec: WindowSpec, tau_hat=None) -> np.n
     tau_hat : array (n_steps, len(spec.joints)) or None
         Disturbance-observer estimate of the interaction torque, N*m; required when
         ``spec.torque`` is "dob" or "spring+dob".
+    template : PhaseTemplate or None
+        The wearer's template; required when ``spec.template_channels`` is not empty (its
+        channels must include them, and it must have ``spec.template_bins`` bins). The
+        templated columns hold eq. phase_template (NaN where the phase is not finite).
 
     Returns
     -------
     array (n_steps, spec.n_channels)
     """
+    if spec.template_channels:
+        if template is None:
+            raise ParameterError(
+                f"the layout uses phase-template deviation channels (template="
+                f"{spec.template!r}) but no template was given. Fix: learn one with "
+                "fit_template on normal walking of the wearer (or "
+                "detector.calibrate_wearer_stream)")
+        if template.n_bins != spec.template_bins:
+            raise ModelMismatchError(f"the phase template has {template.n_bins} bins, the "
+                                     f"layout {spec.template_bins}")
+        raw = spec.raw_layout()
+        F = build_features(tau_spring, q, phase, raw, tau_hat=tau_hat)
+        names = spec.template_channels
+        cols = [raw.channels.index(c) for c in names]
+        F[:, cols] = template.subset(names).deviation(F[:, cols], phase)
+        return F
     nj = len(spec.joints)
     qq = np.asarray(q, dtype=np.float64)
     ph = np.asarray(phase, dtype=np.float64).reshape(-1)
@@ -258,7 +483,8 @@ def build_features(tau_spring, q, phase, spec: WindowSpec, tau_hat=None) -> np.n
     if spec.uses_dob:
         cols.append(th)
     if spec.inputs in ("both", "encoder"):
-        cols += [qq, np.sin(ph)[:, None], np.cos(ph)[:, None]]
+        with np.errstate(invalid="ignore"):          # sin(inf) = NaN marks the window
+            cols += [qq, np.sin(ph)[:, None], np.cos(ph)[:, None]]
     return np.concatenate(cols, axis=1)
 
 
@@ -369,7 +595,55 @@ class _WindowDetector:
         self._inv_range_ = 1.0 / np.where(rng_ > 1e-12, rng_, 1.0)
         self.n_features_in_ = self.spec.n_inputs
         self.score_scale_ = 1.0
+        if not hasattr(self, "template_"):
+            self.template_ = None
         return X
+
+    # --- phase template (layouts with template != "none") -----------------------------
+    def set_template(self, template: PhaseTemplate | None) -> _WindowDetector:
+        """Use ``template`` (a :class:`PhaseTemplate` covering ``spec.template_channels``
+        with ``spec.template_bins`` bins; it is cut to those channels) for later features
+        and streaming scorers; None removes it. Returns self."""
+        if template is None:
+            self.template_ = None
+            return self
+        if not isinstance(template, PhaseTemplate):
+            raise ParameterError(f"set_template expects a PhaseTemplate, got "
+                                 f"{type(template).__name__}")
+        if template.n_bins != self.spec.template_bins:
+            raise ModelMismatchError(f"the phase template has {template.n_bins} bins, the "
+                                     f"model's layout {self.spec.template_bins}")
+        self.template_ = template.subset(self.spec.template_channels)
+        return self
+
+    def fit_wearer_template(self, tau_spring, q, phase, tau_hat=None) -> _WindowDetector:
+        """Learn this wearer's :class:`PhaseTemplate` from a stream of normal walking
+        (arguments as :func:`build_features`) and use it; returns self. No-op for a layout
+        without template channels."""
+        if self.spec.template_channels:
+            self.template_ = fit_template(tau_spring, q, phase, self.spec, tau_hat=tau_hat)
+        return self
+
+    def features(self, tau_spring, q, phase, tau_hat=None) -> np.ndarray:
+        """:func:`build_features` in this model's layout with its template, (n_steps,
+        n_channels)."""
+        return build_features(tau_spring, q, phase, self.spec, tau_hat=tau_hat,
+                              template=getattr(self, "template_", None))
+
+    def calibrate_wearer_stream(self, tau_spring, q, phase, tau_hat=None,
+                                min_windows: int = MIN_CALIBRATION_WINDOWS
+                                ) -> _WindowDetector:
+        """Per-wearer calibration from a stream of the new wearer's normal walking: learn
+        the wearer's phase template (layouts with one, :meth:`fit_wearer_template`), then
+        :meth:`calibrate_wearer` on the windows of the same stream. Returns self.
+
+        The template is learned on the very samples whose median score sets the scale, so
+        that median is of in-sample windows (the benchmark does the same, and trains on
+        windows with in-sample templates)."""
+        self._check_fitted()
+        self.fit_wearer_template(tau_spring, q, phase, tau_hat)
+        X = make_windows(self.features(tau_spring, q, phase, tau_hat), self.spec)
+        return self.calibrate_wearer(X, min_windows=min_windows)
 
     def _split(self, n: int, fraction: float, seed: int):
         idx = np.random.default_rng(seed).permutation(n)
@@ -590,9 +864,10 @@ class VAEDetector(_WindowDetector):
         """Raise :class:`ModelMismatchError` unless ``spec`` is this model's layout."""
         mine = self.spec
         diffs = [f"{k}: model {getattr(mine, k)!r} vs stream {getattr(spec, k)!r}"
-                 for k in ("inputs", "torque", "joints", "window_s", "stride_s",
-                           "sample_rate_hz", "feature_rate_hz")
-                 if getattr(mine, k) != getattr(spec, k)]
+                 for k in ("inputs", "torque", "template", "template_bins", "joints",
+                           "window_s", "stride_s", "sample_rate_hz", "feature_rate_hz")
+                 if getattr(mine, k) != getattr(spec, k)
+                 and not (k == "template_bins" and mine.template == "none")]
         if diffs:
             raise ModelMismatchError("the anomaly model was trained on other features: "
                                      + "; ".join(diffs),
@@ -602,7 +877,9 @@ class VAEDetector(_WindowDetector):
         """Write the model to ``path`` (.npz of plain arrays + a JSON header), atomically.
 
         Contents: ``meta`` (JSON: format, format_version, spec incl. channel names,
-        hyper-parameters, quantiles), ``data_min``, ``data_max`` and the weights.
+        hyper-parameters, quantiles, the template's channels and kind), ``data_min``,
+        ``data_max``, the weights, and ``template_mean`` / ``template_std`` (n_bins,
+        n_template_channels) when the model has a phase template.
         """
         self._check_fitted()
         meta = {
@@ -620,6 +897,13 @@ class VAEDetector(_WindowDetector):
                   "data_min": self.data_min_, "data_max": self.data_max_,
                   "normal_scores": self.normal_scores_, "channel_mse": self.channel_mse_,
                   "channel_weights": self.channel_weights_}
+        tpl = getattr(self, "template_", None)
+        if tpl is not None:
+            meta["template"] = {"channels": list(tpl.channels), "kind": tpl.kind,
+                                "n_samples": tpl.n_samples}
+            arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
+            arrays["template_mean"] = np.asarray(tpl.mean)
+            arrays["template_std"] = np.asarray(tpl.std)
         arrays.update({k: self.weights_[k] for k in WEIGHT_NAMES})
         with atomic_path(path, ".npz.part") as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
@@ -699,6 +983,25 @@ class VAEDetector(_WindowDetector):
         if det.channel_mse_.shape != (nc,) or cw.shape != (nc,):
             raise ModelMismatchError(f"{path}: channel weights do not match {nc} channels")
         det._set_weights(cw)
+        det.template_ = None                       # absent in files without a template
+        if "template" in meta:
+            t = meta["template"]
+            if "template_mean" not in arrays or "template_std" not in arrays:
+                raise FormatError("anomaly model names a phase template but lacks its "
+                                  "arrays", path=path)
+            try:
+                tpl = PhaseTemplate(tuple(t["channels"]), arrays["template_mean"],
+                                    arrays["template_std"], t.get("kind", "wearer"),
+                                    t.get("n_samples", 0))
+            except (KeyError, TypeError, ParameterError) as exc:
+                raise FormatError(f"anomaly model has an invalid phase template ({exc})",
+                                  path=path) from exc
+            if tpl.channels != spec.template_channels or tpl.n_bins != spec.template_bins:
+                raise ModelMismatchError(f"{path}: the stored phase template "
+                                         f"({tpl.channels}, {tpl.n_bins} bins) does not match "
+                                         f"the layout ({spec.template_channels}, "
+                                         f"{spec.template_bins} bins)")
+            det.template_ = tpl
         if expect is not None:
             det.check_matches(expect)
         return det
@@ -781,6 +1084,9 @@ class StreamingScorer:
 
     The score is multiplied by the detector's ``score_scale_`` as it is when the scorer is
     made (call :meth:`VAEDetector.calibrate_wearer` first for a per-wearer calibrated score).
+    A layout with phase-template channels uses the detector's ``template_`` as it is then
+    (ParameterError if it has none): every sample's deviation (eq. phase_template) is formed
+    before the block average, as :func:`build_features` does.
 
     All buffers are made here: after construction :meth:`push` allocates no arrays (a doubled
     ring buffer keeps the latest window contiguous), and scoring runs the numpy MLP
@@ -825,13 +1131,39 @@ class StreamingScorer:
         self._use_dob = spec.uses_dob
         self._use_enc = spec.inputs in ("both", "encoder")
         self._acc = np.zeros(c)
+        self._x = np.zeros(c)                      # this sample's features
         off = 0
-        self._acc_tau = self._acc[0:nj] if self._use_tau else None
+        self._x_tau = self._x[0:nj] if self._use_tau else None
         off = nj if self._use_tau else 0
-        self._acc_dob = self._acc[off:off + nj] if self._use_dob else None
+        self._x_dob = self._x[off:off + nj] if self._use_dob else None
         off += nj if self._use_dob else 0
-        self._acc_q = self._acc[off:off + nj] if self._use_enc else None
+        self._x_q = self._x[off:off + nj] if self._use_enc else None
         self._i_sin = off + nj
+        # phase template (eq. phase_template): per bin, a full-width row of T (0 for the raw
+        # channels) and of 1 / S (1 for them), plus a NaN row for a non-finite phase, so the
+        # deviation is two ufuncs into self._x (x - 0 and x * 1 leave raw channels exact)
+        self._tpl = bool(spec.template_channels)
+        if self._tpl:
+            tpl = getattr(detector, "template_", None)
+            if tpl is None:
+                raise ParameterError(
+                    f"this anomaly model uses phase-template channels (template="
+                    f"{spec.template!r}) but has no template. Fix: "
+                    "detector.calibrate_wearer_stream(...) on the wearer's normal walking, or "
+                    "a model file saved with one")
+            tpl = tpl.subset(spec.template_channels)
+            cols = [spec.raw_channels.index(ch) for ch in spec.template_channels]
+            nb = tpl.n_bins
+            self._n_bins = nb
+            tm = np.zeros((nb + 1, c))
+            ti = np.ones((nb + 1, c))
+            tm[:nb, cols] = tpl.mean
+            ti[:nb, cols] = 1.0 / tpl.std
+            tm[nb, cols] = math.nan
+            ti[nb, cols] = math.nan
+            self._tm_rows = [tm[r] for r in range(nb + 1)]
+            self._ti_rows = [ti[r] for r in range(nb + 1)]
+            self._tm, self._ti = tm, ti             # keep the row views' base alive
         self._tmp = np.zeros(nj)
         self._ring = np.zeros((2 * W, c))
         self._ring_rows = [self._ring[r] for r in range(2 * W)]
@@ -866,22 +1198,25 @@ class StreamingScorer:
         stream's joint order (N*m, rad); ``phase`` is the gait phase (rad). Unchecked (hot
         path), except that a dob model pushed without ``tau_hat`` raises ParameterError.
         """
+        x = self._x
         if self._use_tau:
-            np.take(tau_spring, self._idx, out=self._tmp)
-            np.add(self._acc_tau, self._tmp, out=self._acc_tau)
+            np.take(tau_spring, self._idx, out=self._x_tau)
         if self._use_dob:
             if tau_hat is None:
                 raise ParameterError("this anomaly model uses the disturbance-observer torque: "
                                      "push(tau_spring, q, phase, tau_hat)")
-            np.take(tau_hat, self._idx, out=self._tmp)
-            np.add(self._acc_dob, self._tmp, out=self._acc_dob)
+            np.take(tau_hat, self._idx, out=self._x_dob)
+        if not math.isfinite(phase):           # math.sin(inf) raises; NaN marks the window
+            phase = math.nan
         if self._use_enc:
-            np.take(q, self._idx, out=self._tmp)
-            np.add(self._acc_q, self._tmp, out=self._acc_q)
-            if not math.isfinite(phase):       # math.sin(inf) raises; NaN marks the window
-                phase = math.nan
-            self._acc[self._i_sin] += math.sin(phase)
-            self._acc[self._i_sin + 1] += math.cos(phase)
+            np.take(q, self._idx, out=self._x_q)
+            x[self._i_sin] = math.sin(phase)
+            x[self._i_sin + 1] = math.cos(phase)
+        if self._tpl:                          # eq. phase_template, in place
+            b = _phase_bin(phase, self._n_bins)
+            np.subtract(x, self._tm_rows[b], out=x)
+            np.multiply(x, self._ti_rows[b], out=x)
+        np.add(self._acc, x, out=self._acc)
         self.samples_seen += 1
         self._count += 1
         if self._count < self.spec.decimation:

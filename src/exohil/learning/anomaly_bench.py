@@ -52,12 +52,14 @@ from exohil.errors import ParameterError
 from exohil.learning._anomaly_source import check_mode, make_source, recording_seed
 from exohil.learning.anomaly import (
     INPUTS,
+    TEMPLATES,
     TORQUE_SOURCES,
     IsolationForestDetector,
     PCADetector,
     VAEDetector,
     WindowSpec,
     build_features,
+    fit_template,
     make_windows,
     window_end_index,
     window_labels,
@@ -95,6 +97,7 @@ class BenchConfig:
     train_mode: str = "normative"
     torque: str = "spring"
     calibration: str = "wearer"
+    template: str = "none"
     extra: dict = field(default_factory=dict)
 
 
@@ -105,14 +108,39 @@ QUICK = BenchConfig(n_train=3, n_test=1, seconds_train=5.0, seconds_test=10.0, e
 FULL = BenchConfig()
 
 
-def windows_of(rec: dict, spec: WindowSpec):
-    """Windows (n, P, C), window labels (n,) and window end times (n,) of a recording."""
+def rec_template(rec: dict, spec: WindowSpec, kind: str = "wearer"):
+    """The :class:`~exohil.learning.anomaly.PhaseTemplate` of a (normal) recording in
+    ``spec``'s layout, or None for a layout without template channels."""
+    if not spec.template_channels:
+        return None
+    return fit_template(rec["tau_spring"], rec["q"], rec["phase"], spec,
+                        tau_hat=rec.get("tau_hat"), kind=kind)
+
+
+def population_template(recs, spec: WindowSpec):
+    """The pooled template of normal recordings (concatenated), kind "population"."""
+    if not spec.template_channels or not recs:
+        return None
+    cat = {k: np.concatenate([r[k] for r in recs]) for k in ("tau_spring", "q", "phase")}
+    cat["tau_hat"] = (None if any(r.get("tau_hat") is None for r in recs)
+                      else np.concatenate([r["tau_hat"] for r in recs]))
+    return rec_template(cat, spec, kind="population")
+
+
+def windows_of(rec: dict, spec: WindowSpec, template=None):
+    """Windows (n, P, C), window labels (n,) and window end times (n,) of a recording.
+
+    ``template``: the wearer's phase template, needed by a layout with template channels;
+    ``"self"`` learns it from this recording (the training recordings: each one its own,
+    in-sample, template)."""
+    if isinstance(template, str) and template == "self":
+        template = rec_template(rec, spec)
     if spec.uses_dob and rec.get("tau_hat") is None:
         raise ParameterError(f"the layout uses the disturbance-observer torque but the "
                              f"recording ({rec.get('source')}) has none: only the simulator's "
                              "impedance modes log it. Fix: mode='normative' or torque='spring'")
     F = build_features(rec["tau_spring"], rec["q"], rec["phase"], spec,
-                       tau_hat=rec.get("tau_hat"))
+                       tau_hat=rec.get("tau_hat"), template=template)
     X = make_windows(F, spec)
     y = window_labels(rec["label"], spec)
     t_end = np.asarray(rec["time_s"])[window_end_index(F.shape[0], spec)]
@@ -152,18 +180,23 @@ def train_from_source(source, wearers, *, spec: WindowSpec, seconds: float, epoc
     """Windows of normal recordings of ``wearers`` over ``tasks`` -> fitted VAEDetector.
 
     ``mode``: recording mode (None: the source's). Returns (detector, X) with X the training
-    windows (n, P, C) in ``spec``'s layout.
+    windows (n, P, C) in ``spec``'s layout. A layout with a phase template: every recording
+    is windowed with its own template, and the detector carries the population template of
+    the walking recordings (replace it with :meth:`VAEDetector.calibrate_wearer_stream`).
     """
-    Xs = []
+    Xs, walks = [], []
     for w in wearers:
         for task in tasks:
             rec = source.recording(w, task, seconds=seconds, mode=mode,
                                    seed=recording_seed("train", w, task, seed))
-            Xs.append(windows_of(rec, spec)[0])
+            Xs.append(windows_of(rec, spec, template="self")[0])
+            if task == "walking" and spec.template_channels:
+                walks.append(rec)
             if progress is not None:
                 progress(1)
     X = np.concatenate(Xs)
     det = VAEDetector(spec, epochs=epochs, seed=seed, **vae_kw).fit(X)
+    det.set_template(population_template(walks, spec))
     return det, X
 
 
@@ -171,14 +204,17 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
                         stride_s: float = 0.1, feature_rate_hz: float = 50.0,
                         seconds: float = 40.0, epochs: int = 60, seed: int = 0,
                         source: str = "auto", wearers=None, progress=None,
-                        mode: str = "normative", torque: str = "spring", **vae_kw):
+                        mode: str = "normative", torque: str = "spring",
+                        template: str = "none", **vae_kw):
     """Train the conflict detector on normal recordings of a cohort.
 
     Every wearer of ``dataset`` (or the ids in ``wearers``) is simulated in ``mode``
     ("normative", the default since the assisted protocol: the normal data the controller
     sees in use; or "transparent", the issue's original protocol) for ``seconds`` per task
     over all five tasks. ``torque``: the torque channels (:data:`TORQUE_SOURCES`; "dob" needs
-    an impedance mode). Returns ``(detector, summary)``, summary a JSON-ready dict (source,
+    an impedance mode). ``template``: phase-template deviation channels (:data:`TEMPLATES`;
+    the model then carries the population template of the cohort's walking, to be replaced
+    per wearer with :meth:`VAEDetector.calibrate_wearer_stream`). Returns ``(detector, summary)``, summary a JSON-ready dict (source,
     mode, wearers, windows, channels, quantiles, losses, time).
     """
     t0 = time.perf_counter()
@@ -194,13 +230,14 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
     else:
         idx = list(range(len(ids)))
     spec = WindowSpec(window_s, stride_s, src.sample_rate_hz, feature_rate_hz, src.joints,
-                      inputs, torque)
+                      inputs, torque, template)
     det, X = train_from_source(src, idx, spec=spec, seconds=seconds, epochs=epochs, seed=seed,
                                progress=progress, **vae_kw)
     summary = {"source": src.name, "mode": mode, "wearers": [ids[k] for k in idx],
                "tasks": list(TASKS),
                "n_windows": int(X.shape[0]), "channels": list(spec.channels),
                "spec": spec.to_dict(),
+               "template": (None if det.template_ is None else det.template_.kind),
                "normal_score_quantiles": {str(k): v for k, v in
                                           det.normal_score_quantiles_.items()},
                "threshold": det.threshold_, "loss_first": det.loss_history_[0],
@@ -279,6 +316,8 @@ def check_config(cfg: BenchConfig) -> None:
     check_mode(cfg.train_mode)
     if cfg.torque not in TORQUE_SOURCES:
         raise ParameterError(f"torque must be one of {TORQUE_SOURCES}, got {cfg.torque!r}")
+    if cfg.template not in TEMPLATES:
+        raise ParameterError(f"template must be one of {TEMPLATES}, got {cfg.template!r}")
     if cfg.calibration not in CALIBRATIONS:
         raise ParameterError(f"calibration must be one of {CALIBRATIONS}, "
                              f"got {cfg.calibration!r}")
@@ -311,22 +350,37 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     adv = progress or (lambda n=1: None)
 
     spec_both = WindowSpec(cfg.window_s, cfg.stride_s, source.sample_rate_hz,
-                           cfg.feature_rate_hz, source.joints, "both", cfg.torque)
+                           cfg.feature_rate_hz, source.joints, "both", cfg.torque, cfg.template)
 
     # --- training windows (both layout; single inputs are channel subsets) -------------
+    # with a phase template, each training recording is windowed with its own template
     t0 = time.perf_counter()
-    Xtr = []
+    Xtr, walks = [], []
     for w in train_w:
         for task in TASKS:
             rec = source.recording(w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
                                    seed=recording_seed("train", w, task, cfg.seed))
-            Xtr.append(windows_of(rec, spec_both)[0])
+            Xtr.append(windows_of(rec, spec_both, template="self")[0])
+            if task == "walking" and spec_both.template_channels:
+                walks.append(rec)
             adv(1)
     Xtr = np.concatenate(Xtr)
+    pop_template = population_template(walks, spec_both)
+    del walks
     t_sim_train = time.perf_counter() - t0
 
-    # --- test windows --------------------------------------------------------------
+    # --- calibration and test windows ----------------------------------------------------
+    # per-wearer calibration: a separate normal walking recording of each held-out wearer in
+    # the test mode, as the first seconds of a new wearer's session would give online; with
+    # a phase template it also gives the wearer's template (calibrate_wearer_stream)
     t0 = time.perf_counter()
+    Xcal, tpl = {}, {}
+    for w in test_w:
+        rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
+                               seed=recording_seed("calibration", w, cfg.seed))
+        tpl[w] = rec_template(rec, spec_both)
+        Xcal[w] = windows_of(rec, spec_both, template=tpl[w])[0]
+        adv(1)
     test = {}        # (scenario, severity) -> (X, y, trace, wearer of each window)
     kinds = {}       # scenario -> conflict kind drawn per held-out wearer (walking)
     for sc in cfg.scenarios:
@@ -340,7 +394,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                                            # no severity in the seed: one wearer meets the
                                            # same conflict kind at every severity
                                            seed=recording_seed("test", w, task, sc, cfg.seed))
-                    X, y, t_end = windows_of(rec, spec_both)
+                    X, y, t_end = windows_of(rec, spec_both, template=tpl[w])
                     Xs.append(X)
                     ys.append(y)
                     ws.append(np.full(len(y), w))
@@ -350,14 +404,6 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                         kinds.setdefault(sc, []).append(_kind_of(rec))
                     adv(1)
             test[sc, sev] = (np.concatenate(Xs), np.concatenate(ys), trace, np.concatenate(ws))
-    # per-wearer calibration: a separate normal walking recording of each held-out wearer in
-    # the test mode, as the first seconds of a new wearer's session would give online
-    Xcal = {}
-    for w in test_w:
-        rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
-                               seed=recording_seed("calibration", w, cfg.seed))
-        Xcal[w] = windows_of(rec, spec_both)[0]
-        adv(1)
     t_sim_test = time.perf_counter() - t0
 
     # --- detectors -------------------------------------------------------------------
@@ -368,7 +414,9 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         spec = spec_both.with_inputs(inputs)
         X = Xtr[:, :, idx]
         t0 = time.perf_counter()
-        dets[inputs] = VAEDetector(spec, epochs=cfg.epochs, seed=cfg.seed).fit(X)
+        dets[inputs] = VAEDetector(spec, epochs=cfg.epochs, seed=cfg.seed,
+                                   **dict(cfg.extra.get("vae", {}))).fit(X)
+        dets[inputs].set_template(pop_template)
         train_s[inputs] = time.perf_counter() - t0
         base["pca"][inputs] = PCADetector(spec, seed=cfg.seed).fit(X)
         base["iforest"][inputs] = IsolationForestDetector(
@@ -428,6 +476,18 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                 bscale = np.array([base_med[b][inputs][w] for w in wid])
                 with np.errstate(divide="ignore", invalid="ignore"):
                     base_cal[b][sc][sev][inputs] = auc(sb / bscale, y)
+    if spec_both.template_channels:
+        # non-learned baseline: the window's mean squared torque deviation from the
+        # wearer's template (the Fig. 12 stand-in's score on these windows)
+        ti = np.array([k for k, c in enumerate(spec_both.channels) if c.startswith("dev_tau")])
+        emed = {w: float(np.nanmedian(np.mean(Xcal[w][:, :, ti] ** 2, axis=(1, 2))))
+                for w in test_w}
+        base_raw["template_energy"], base_cal["template_energy"] = table(), table()
+        for (sc, sev), (X, y, _, wid) in test.items():
+            se = np.mean(X[:, :, ti] ** 2, axis=(1, 2))
+            base_raw["template_energy"][sc][sev]["torque"] = auc(se, y)
+            base_cal["template_energy"][sc][sev]["torque"] = auc(
+                se / np.array([emed[w] for w in wid]), y)
     auc_sev = auc_cal if calibrated else auc_raw
     base_auc = base_cal if calibrated else base_raw
 
@@ -440,7 +500,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     figures = []
     if out_dir is not None:
         figures = _figures(Path(out_dir), roc, test, dets, spec_both, cfg,
-                           med["both"] if calibrated else None)
+                           med["both"] if calibrated else None, tpl)
     timings["total_s"] = time.perf_counter() - t_start
 
     npw = timings["score_window_numpy_us"]["median"]
@@ -455,7 +515,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                    if is_sim else source.name),
         "protocol": {"train_mode": cfg.train_mode if is_sim else None,
                      "mode": cfg.mode if is_sim else None, "torque": cfg.torque,
-                     "calibration": cfg.calibration},
+                     "calibration": cfg.calibration, "template": cfg.template},
         "auc": medium(auc_sev),
         "auc_by_severity": auc_sev,
         "baselines": {b: medium(v) for b, v in base_auc.items()},
@@ -535,23 +595,27 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
     adv = progress or (lambda n=1: None)
     vae_kw = dict(cfg.extra.get("vae", {}))
     spec_both = WindowSpec(cfg.window_s, cfg.stride_s, source.sample_rate_hz,
-                           cfg.feature_rate_hz, source.joints, "both", cfg.torque)
+                           cfg.feature_rate_hz, source.joints, "both", cfg.torque, cfg.template)
     train_w = list(range(cfg.n_train))
     Xtr, Xte, Xcal, kinds = {}, {}, {}, {}
     for w in train_w:
+        # as in run_benchmark: training recordings with their own (in-sample) templates,
+        # a scored wearer's conflict recordings with the template of its calibration walk
         Xtr[w] = [windows_of(source.recording(
             w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
-            seed=recording_seed("train", w, task, cfg.seed)), spec_both)[0] for task in TASKS]
+            seed=recording_seed("train", w, task, cfg.seed)), spec_both, template="self")[0]
+            for task in TASKS]
         adv(1)
+        rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
+                               seed=recording_seed("calibration", w, cfg.seed))
+        tpl = rec_template(rec, spec_both)
+        Xcal[w] = windows_of(rec, spec_both, template=tpl)[0]
         for sc in cfg.scenarios:
             rec = source.recording(w, "walking", conflict=sc, severity="medium",
                                    seconds=cfg.seconds_test, mode=cfg.mode,
                                    seed=recording_seed("test", w, "walking", sc, cfg.seed))
-            Xte[w, sc] = windows_of(rec, spec_both)[:2]
+            Xte[w, sc] = windows_of(rec, spec_both, template=tpl)[:2]
             kinds[w, sc] = _kind_of(rec)
-        rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
-                               seed=recording_seed("calibration", w, cfg.seed))
-        Xcal[w] = windows_of(rec, spec_both)[0]
         adv(1)
     groups = [list(g) for g in np.array_split(np.array(train_w), folds)]
     scores = {}                                   # (inputs, w, sc) -> (raw s, y, median)
@@ -580,6 +644,19 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
             out_raw[sc][inputs] = auc(s, y)
             out_cal[sc][inputs] = auc(s / m, y)
             per_w[sc][inputs] = [auc(p[0], p[1]) for p in parts]
+    energy = None
+    if spec_both.template_channels:
+        # the non-learned baseline of run_benchmark: mean squared torque deviation
+        ti = np.array([k for k, c in enumerate(spec_both.channels) if c.startswith("dev_tau")])
+        energy = {}
+        for sc in cfg.scenarios:
+            ss, yy = [], []
+            for w in train_w:
+                med = float(np.nanmedian(np.mean(Xcal[w][:, :, ti] ** 2, axis=(1, 2))))
+                Xw, y = Xte[w, sc]
+                ss.append(np.mean(Xw[:, :, ti] ** 2, axis=(1, 2)) / med)
+                yy.append(y)
+            energy[sc] = {"torque": auc(np.concatenate(ss), np.concatenate(yy))}
     is_sim = hasattr(source, "mode")
     return {
         "benchmark": "anomaly_validation",
@@ -587,10 +664,12 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
                    if is_sim else source.name),
         "protocol": {"train_mode": cfg.train_mode if is_sim else None,
                      "mode": cfg.mode if is_sim else None, "torque": cfg.torque,
-                     "calibration": cfg.calibration, "folds": folds},
+                     "calibration": cfg.calibration, "template": cfg.template,
+                     "folds": folds},
         "auc": out_cal if cfg.calibration == "wearer" else out_raw,
         "auc_uncalibrated": out_raw, "auc_wearer_calibrated": out_cal,
         "auc_per_wearer": per_w,
+        "baselines": {"template_energy": energy} if energy is not None else {},
         "conflict_kinds": {sc: [kinds[w, sc] for w in train_w] for sc in cfg.scenarios},
         "validation_wearers": [source.wearer_ids[w] for w in train_w],
         "folds": [[source.wearer_ids[w] for w in g] for g in groups],
@@ -604,8 +683,9 @@ def _kind_of(rec) -> str | None:
     return rec.get("conflict_kind")
 
 
-def _figures(out: Path, roc, test, dets, spec_both, cfg, med=None) -> list[Path]:
-    """ROC and trace figures; ``med`` ({wearer: median normal score}) calibrates the trace."""
+def _figures(out: Path, roc, test, dets, spec_both, cfg, med=None, tpl=None) -> list[Path]:
+    """ROC and trace figures; ``med`` ({wearer: median normal score}) calibrates the trace,
+    ``tpl`` ({wearer: PhaseTemplate}) gives the trace wearer's template."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -638,6 +718,8 @@ def _figures(out: Path, roc, test, dets, spec_both, cfg, med=None) -> list[Path]
             continue
         rec, w = trace[0], trace[3]
         det = dets["both"]
+        if tpl is not None and tpl.get(w) is not None:
+            det.set_template(tpl[w])
         scale = 1.0 if med is None else 1.0 / med[w]
         th = rec.get("tau_hat")
         if th is None:
