@@ -106,7 +106,6 @@ def _hf_rms(log, f_lo=25.0):
     return float(np.sqrt(np.mean(np.sum(P[hi], axis=0)) * (f[1] - f[0])))
 
 
-@pytest.mark.slow
 def test_gear70_oscillates_with_the_preset_and_not_with_derived_gains(cohort):
     from exohil.sim import simulate
     sea = actuator_class("gear70")

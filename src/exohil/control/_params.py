@@ -34,8 +34,8 @@ Departures from the paper's values, with the reasons (also in docs/control.md):
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
