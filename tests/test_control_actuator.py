@@ -148,6 +148,9 @@ def test_cli_control_sweep_actuator(cohort, tmp_path):
                                    str(path), "--betas", "100", "--actuator", "gear80",
                                    "--seconds", "3"])
     assert bad.exit_code != 0
+    testbed = CliRunner().invoke(app, ["control", "sweep", "--plant", "testbed", "--actuator",
+                                       "gear70", "--seconds", "1"])
+    assert testbed.exit_code != 0 and "--plant sim" in testbed.output
 
 
 def test_diagnose_actuator_flags(capsys, monkeypatch):

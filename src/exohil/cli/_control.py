@@ -150,6 +150,9 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
     if plant not in ("sim", "testbed"):
         raise ParameterError(f"--plant must be sim or testbed, got {plant!r}")
     b, B = _floats(betas), _floats(inertias)
+    if plant != "sim" and (actuator is not None or gains is not None):
+        raise ParameterError("--actuator and --gains apply to --plant sim only (the testbed "
+                             "sweeps the rotor inertia with --B)")
     if plant == "sim":
         from exohil.control._simstudy import sim_sweep
         secs = 30.0 if seconds is None else seconds
