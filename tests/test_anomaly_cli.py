@@ -36,10 +36,23 @@ def test_train_anomaly_cli_writes_a_loadable_model(cohort_file, tmp_path):
                                  "torque", "--source", "synthetic", "--json"])
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout.strip().splitlines()[-1])
-    assert res["channels"] == ["tau_spring_knee_l", "tau_spring_knee_r"]
-    assert "stand-in" in res["source"]
-    det = load_detector(out, expect=WindowSpec(inputs="torque"))
+    # default: phase-template deviation channels, the cohort's pooled template in the file
+    assert res["channels"] == ["dev_tau_spring_knee_l", "dev_tau_spring_knee_r"]
+    assert "stand-in" in res["source"] and res["template"] == "population"
+    det = load_detector(out, expect=WindowSpec(inputs="torque", template="torque"))
     assert det.threshold_ == pytest.approx(res["threshold"])
+    assert det.template_.kind == "population"
+    assert det.template_.channels == ("tau_spring_knee_l", "tau_spring_knee_r")
+    det.streaming_scorer(1e-3)                     # usable without a per-wearer step
+    r = CliRunner().invoke(app, ["train", "anomaly", "--cohort", str(cohort_file), "--out",
+                                 str(out), "--seconds", "6", "--epochs", "2", "--inputs",
+                                 "torque", "--source", "synthetic", "--template", "none",
+                                 "--json"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["channels"] == ["tau_spring_knee_l", "tau_spring_knee_r"]
+    assert res["template"] is None
+    assert load_detector(out, expect=WindowSpec(inputs="torque")).template_ is None
 
 
 def test_train_anomaly_cli_bad_input_is_an_error(cohort_file, tmp_path):
@@ -62,16 +75,18 @@ def test_benchmark_cli_json_layout(monkeypatch, tmp_path):
     assert res["benchmark"] == "anomaly"
     # the stand-in has no recording modes; the default calibration is per wearer
     assert res["protocol"] == {"train_mode": None, "mode": None, "torque": "spring",
-                               "calibration": "wearer"}
+                               "calibration": "wearer", "template": "torque"}
     assert res["variants"]["wearer_calibrated"] == res["auc"]
     assert set(res["variants"]) >= {"uncalibrated", "residual_weighted",
-                                    "wearer_calibrated_two_sided"}
+                                    "wearer_calibrated_two_sided",
+                                    "population_template_uncalibrated"}
     for sc in ("asynchronisation", "imbalance", "holding"):
         assert set(res["auc"][sc]) == {"both", "torque", "encoder"}
         assert set(res["auc_by_severity"][sc]) == {"medium"}
         assert res["auc_by_severity"][sc]["medium"] == res["auc"][sc]
         for b in ("pca", "iforest"):
             assert set(res["baselines"][b][sc]) == {"both", "torque", "encoder"}
+        assert set(res["baselines"]["template_energy"][sc]) == {"torque"}
         for v in res["auc"][sc].values():
             assert v is None or 0.0 <= v <= 1.0
     case = res["cases"][0]

@@ -28,9 +28,10 @@ def train_anomaly(
                              "(the robot assists, as in use) | transparent."),
     torque: str = typer.Option("spring", help="Torque channels: spring | dob | spring+dob "
                                "(dob = the controller's disturbance observer; normative only)."),
-    template: str = typer.Option("none", help="Phase-template deviation channels: none | "
-                                 "torque | torque+angle (the model carries the cohort's "
-                                 "population template; calibrate_wearer_stream per wearer)."),
+    template: str = typer.Option("torque", help="Phase-template deviation channels: torque "
+                                 "(default) | torque+angle | none (the paper's raw windows). "
+                                 "The model carries the cohort's pooled template; "
+                                 "calibrate_wearer_stream replaces it per wearer."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Train the VAE conflict detector on normal recordings of a cohort (all five tasks)."""
@@ -70,9 +71,9 @@ def benchmark_anomaly(
     torque: str = typer.Option("spring", help="Torque channels: spring | dob | spring+dob."),
     calibration: str = typer.Option("wearer", help="wearer (score / the held-out wearer's "
                                     "normal median) | none (raw score)."),
-    template: str = typer.Option("none", help="Phase-template deviation channels: none | "
-                                 "torque | torque+angle (templates from each wearer's "
-                                 "normal walking)."),
+    template: str = typer.Option("torque", help="Phase-template deviation channels: torque "
+                                 "(default) | torque+angle | none (the paper's raw windows); "
+                                 "templates from each wearer's normal walking."),
     validate: bool = typer.Option(False, "--validate", help="Instead: k-fold validation over "
                                   "the training wearers only (how the settings were chosen)."),
     folds: int = typer.Option(4, help="Folds of --validate."),

@@ -604,8 +604,8 @@ class _WindowDetector:
         """Use ``template`` (a :class:`PhaseTemplate` covering ``spec.template_channels``
         with ``spec.template_bins`` bins; it is cut to those channels) for later features
         and streaming scorers; None removes it. Returns self."""
-        if template is None:
-            self.template_ = None
+        if template is None or not self.spec.template_channels:
+            self.template_ = None                  # (nothing to template in this layout)
             return self
         if not isinstance(template, PhaseTemplate):
             raise ParameterError(f"set_template expects a PhaseTemplate, got "

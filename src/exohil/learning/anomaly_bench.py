@@ -15,6 +15,16 @@ Protocol
   held-out wearer by its median over a separate normal walking recording of that wearer
   (:meth:`VAEDetector.calibrate_wearer`; the baselines get the same), ``"none"`` uses the raw
   score. ``auc`` is in the chosen calibration; ``variants`` holds both.
+- Phase template (``BenchConfig.template``, default ``"torque"``; ``"none"`` = the paper's
+  raw windows): the torque channels are replaced by their deviation from a per-phase-bin
+  template (:class:`~exohil.learning.anomaly.PhaseTemplate`, eq. phase_template). Every
+  training recording is windowed with its own template (learned on itself); a held-out
+  wearer's recordings with the template of its calibration walk (as
+  :meth:`VAEDetector.calibrate_wearer_stream` does online). ``baselines.template_energy``:
+  the non-learned mean squared torque deviation of a window (the Fig. 12 stand-in's score);
+  ``variants.population_template_uncalibrated``: the raw score of the held-out wearers'
+  windows built with the training wearers' pooled template (what a saved model gives
+  without a per-wearer calibration).
 - A window is positive when at least half of its samples are inside a conflict episode
   (:func:`exohil.learning.anomaly.window_labels`); AUC over all windows of the scenario.
 - Detectors: the VAE with inputs both / torque / encoder, and two baselines on the same windows
@@ -31,7 +41,7 @@ Protocol
 JSON (:func:`run_benchmark`)::
 
     {"benchmark": "anomaly", "source": ..., "protocol": {"train_mode", "mode", "torque",
-     "calibration"}, "auc": {SCENARIO: {"both", "torque", "encoder"}},
+     "calibration", "template"}, "auc": {SCENARIO: {"both", "torque", "encoder"}},
      "auc_by_severity": {SCENARIO: {LEVEL: {"both", "torque", "encoder"}}},
      "baselines": {"pca": {SCENARIO: {...}}, "iforest": {SCENARIO: {...}}},
      "timings": {...}, "machine": {...}, "cases": [...], "config": {...}, "figures": [...]}
@@ -97,7 +107,7 @@ class BenchConfig:
     train_mode: str = "normative"
     torque: str = "spring"
     calibration: str = "wearer"
-    template: str = "none"
+    template: str = "torque"
     extra: dict = field(default_factory=dict)
 
 
@@ -382,6 +392,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         Xcal[w] = windows_of(rec, spec_both, template=tpl[w])[0]
         adv(1)
     test = {}        # (scenario, severity) -> (X, y, trace, wearer of each window)
+    test_pop = {}    # scenario -> medium windows with the population template instead
     kinds = {}       # scenario -> conflict kind drawn per held-out wearer (walking)
     for sc in cfg.scenarios:
         for sev in cfg.severities:
@@ -395,6 +406,9 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                                            # same conflict kind at every severity
                                            seed=recording_seed("test", w, task, sc, cfg.seed))
                     X, y, t_end = windows_of(rec, spec_both, template=tpl[w])
+                    if sev == "medium" and pop_template is not None:
+                        test_pop.setdefault(sc, []).append(
+                            windows_of(rec, spec_both, template=pop_template)[0])
                     Xs.append(X)
                     ys.append(y)
                     ws.append(np.full(len(y), w))
@@ -488,6 +502,13 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
             base_raw["template_energy"][sc][sev]["torque"] = auc(se, y)
             base_cal["template_energy"][sc][sev]["torque"] = auc(
                 se / np.array([emed[w] for w in wid]), y)
+    auc_pop = None
+    if test_pop:
+        # what a saved model gives out of the box (no calibrate_wearer_stream): the training
+        # wearers' pooled template and the raw score
+        auc_pop = {sc: {inputs: auc(dets[inputs].score_samples(
+            np.concatenate(test_pop[sc])[:, :, ch[inputs]]), test[sc, "medium"][1])
+            for inputs in INPUTS} for sc in test_pop}
     auc_sev = auc_cal if calibrated else auc_raw
     base_auc = base_cal if calibrated else base_raw
 
@@ -524,7 +545,8 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         "variants": {"uncalibrated": medium(auc_raw),
                      "wearer_calibrated": medium(auc_cal),
                      "residual_weighted": medium(auc_w),
-                     "wearer_calibrated_two_sided": medium(auc_2s)},
+                     "wearer_calibrated_two_sided": medium(auc_2s),
+                     **({"population_template_uncalibrated": auc_pop} if auc_pop else {})},
         "variants_by_severity": {"uncalibrated": auc_raw, "wearer_calibrated": auc_cal,
                                  "residual_weighted": auc_w,
                                  "wearer_calibrated_two_sided": auc_2s},
