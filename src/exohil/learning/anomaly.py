@@ -20,6 +20,12 @@ Pipeline
    scikit-learn's ``score_samples`` convention for outlier detectors, because the paper's score s
    is a reconstruction error and the controller's w(s) expects it).
 
+**Phase-template channels** (optional, ``WindowSpec.template``; the benchmark's and
+training's default is ``"torque"``): each torque channel is replaced by its deviation from the
+wearer's per-phase-bin normal template, eq. phase_template (:class:`PhaseTemplate`), a
+departure from the paper's raw windows; :meth:`VAEDetector.calibrate_wearer_stream` learns a
+new wearer's template.
+
 **Per-wearer calibration** (optional, :meth:`VAEDetector.calibrate_wearer`): the score is
 divided by its median over a few seconds of the new wearer's normal walking (a departure; the
 paper's Figs. 7-8 are per participant).
@@ -52,7 +58,8 @@ __all__ = [
     "INPUTS", "TORQUE_SOURCES", "CHANNEL_WEIGHTINGS", "MODEL_FORMAT", "MODEL_FORMAT_VERSION",
     "QUANTILE_LEVELS", "MIN_CALIBRATION_WINDOWS", "TEMPLATES", "TEMPLATE_STD_FLOOR_NM",
     "TEMPLATE_STD_FLOOR_RAD",
-    "WindowSpec", "PhaseTemplate", "fit_template", "phase_bins", "build_features", "make_windows", "window_labels", "window_end_index",
+    "WindowSpec", "PhaseTemplate", "fit_template", "phase_bins", "build_features",
+    "make_windows", "window_labels", "window_end_index",
     "VAEDetector", "PCADetector", "IsolationForestDetector", "StreamingScorer",
     "load_detector",
 ]

@@ -215,7 +215,7 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
                         seconds: float = 40.0, epochs: int = 60, seed: int = 0,
                         source: str = "auto", wearers=None, progress=None,
                         mode: str = "normative", torque: str = "spring",
-                        template: str = "none", **vae_kw):
+                        template: str = "torque", **vae_kw):
     """Train the conflict detector on normal recordings of a cohort.
 
     Every wearer of ``dataset`` (or the ids in ``wearers``) is simulated in ``mode``
@@ -224,8 +224,9 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
     over all five tasks. ``torque``: the torque channels (:data:`TORQUE_SOURCES`; "dob" needs
     an impedance mode). ``template``: phase-template deviation channels (:data:`TEMPLATES`;
     the model then carries the population template of the cohort's walking, to be replaced
-    per wearer with :meth:`VAEDetector.calibrate_wearer_stream`). Returns ``(detector, summary)``, summary a JSON-ready dict (source,
-    mode, wearers, windows, channels, quantiles, losses, time).
+    per wearer with :meth:`VAEDetector.calibrate_wearer_stream`; default "torque", as the
+    benchmark). Returns ``(detector, summary)``, summary a JSON-ready dict (source, mode,
+    wearers, windows, channels, quantiles, losses, template kind, time).
     """
     t0 = time.perf_counter()
     check_mode(mode)
