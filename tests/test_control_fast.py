@@ -25,10 +25,13 @@ SCENARIOS = {
                                             qdd_r_rate_term=False, motor_damping=0.1),
                           ("knee_l", "knee_r"), ("score",)),
     "paper_fixed": ("fixed_impedance", "paper", None, ()),
+    # the recording predates the transparent torque loop: these two name the law they were
+    # recorded with (the default; tests/test_control_transparent.py checks the torque loop)
     "transparent_options": ("transparent", dict(transparent_accel_ff=0.5, motor_damping=0.1,
-                                                uf_rate_ff=0.5), None, ()),
+                                                uf_rate_ff=0.5, transparent_law="feedforward"),
+                            None, ()),
     "events": ("normative", dict(uf_highpass_rad_s=20.0, scale_K_z_with_w=True,
-                                 latency_s=1e-3), None,
+                                 latency_s=1e-3, transparent_law="feedforward"), None,
                ("score", "switch", "nan", "stale", "wall", "clear")),
 }
 

@@ -114,6 +114,80 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
         emit_json(res)
 
 
+@control_app.command("fallback")
+@handle_errors
+def control_fallback(cohort: Path | None = typer.Option(None, "--cohort",
+                                                        help="Dataset file (default: the "
+                                                             "docs' 1-wearer cohort)."),
+                     wearer: int = typer.Option(0, "--wearer", help="Wearer index."),
+                     seconds: float = typer.Option(30.0, help="Seconds per run."),
+                     fault_at: float = typer.Option(5.0, "--fault-at",
+                                                    help="Time of the NaN reading (s)."),
+                     law: str | None = typer.Option(None, "--law",
+                                                    help="transparent_law: torque_loop | "
+                                                         "feedforward (default: the "
+                                                         "simulator preset's)."),
+                     seed: int = typer.Option(0),
+                     json: bool = typer.Option(False, "--json", help="One JSON object.")):
+    """Fault fallback on the simulator: normative walking, one NaN knee reading, then the
+    latched transparent mode; cuff torque against motors off and the transparent baseline."""
+    from exohil.control import ControllerParams
+    from exohil.control._simstudy import fault_fallback
+    from exohil.dynamics import SEAParams
+
+    kw = {} if law is None else {"transparent_law": law}
+    params = ControllerParams.simulator(motor_damping=SEAParams().damping_nms_per_rad, **kw)
+    res = fault_fallback(_cohort(cohort), wearer, seconds=seconds, fault_at_s=fault_at,
+                         seed=seed, params=params)
+    a, off, tr = res["after_fault"], res["motors_off"], res["transparent_baseline"]
+    say(f"fault at {res['fault_at_s']:.3f} s ({', '.join(a['faults'])}), transparent law "
+        f"{res['transparent_law']}")
+    say(f"cuff torque RMS: before the fault {res['before_fault_cuff_rms_nm']:.2f} N*m, after "
+        f"{a['cuff_rms_nm']:.2f}; motors off {off['cuff_rms_nm']:.2f}, transparent baseline "
+        f"{tr['cuff_rms_nm']:.2f} (motors off / fallback "
+        f"{res['ratio_motors_off_to_fallback']:.2f}x)")
+    say(f"command after the fault: RMS {a['u_rms_nm']:.2f} N*m, per-tick change p99 "
+        f"{a['du_p99_nm']:.2f} (max {a['du_max_nm']:.2f}), at the torque limit "
+        f"{100 * a['limit_share']:.2f} % of ticks")
+    if json:
+        emit_json(res)
+
+
+@control_app.command("wearers")
+@handle_errors
+def control_wearers(cohort: Path | None = typer.Option(None, "--cohort",
+                                                       help="Dataset file (default: the "
+                                                            "docs' 1-wearer cohort)."),
+                    wearers: str | None = typer.Option(None, "--wearers",
+                                                       help="Comma-separated wearer "
+                                                            "indices (default: all)."),
+                    seconds: float = typer.Option(30.0, help="Seconds per run."),
+                    seed: int = typer.Option(0),
+                    json: bool = typer.Option(False, "--json", help="One JSON object.")):
+    """The issue-5 ratios (normative residual, observer error, transparency) per wearer of a
+    cohort, with median / min / max and how many wearers meet each target."""
+    from exohil.control._simstudy import per_wearer
+
+    ds = _cohort(cohort)
+    idx = None if wearers is None else [int(x) for x in _floats(wearers)]
+    n = len(ds.wearers) if idx is None else len(idx)
+    with progress_bar("wearers", n, show_progress(json)) as advance:
+        res = per_wearer(ds, idx, seconds=seconds, seed=seed, progress=advance)
+    say("| wearer | impedance residual | observer error | cuff torque off/on | "
+        "tau_e off/on | saturated ticks | faults |")
+    say("|---|---|---|---|---|---|---|")
+    for r in res["rows"]:
+        say(f"| {r['wearer_id']} | {100 * r['impedance_residual_ratio']:.1f} % | "
+            f"{100 * r['dob_error_ratio']:.1f} % | {r['transparent_tau_int_ratio']:.2f}x | "
+            f"{r['transparent_tau_e_ratio']:.2f}x | {r['saturated_ticks']} | "
+            f"{','.join(r['faults']) or 0} |")
+    for key, s in res["summary"].items():
+        say(f"{key}: median {s['median']:.3g} (min {s['min']:.3g}, max {s['max']:.3g}); "
+            f"target {s['target']} met by {s['n_met']} of {s['n']}")
+    if json:
+        emit_json(res)
+
+
 @control_app.command("sweep")
 @handle_errors
 def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."),

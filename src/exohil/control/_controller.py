@@ -226,6 +226,9 @@ class ImpedanceController(Controller):
         P[K.P_WALL_K] = s.wall_stiffness
         P[K.P_WALL_D] = s.wall_damping
         P[K.P_SWITCH_S] = p.switch_s
+        P[K.P_TR_LOOP] = float(p.transparent_law == "torque_loop")
+        P[K.P_TR_OMEGA] = p.transparent_omega_rad_s
+        P[K.P_TR_ZETA] = p.transparent_zeta
         self._coef_dt = -1.0
         # state
         self.reference = reference
@@ -270,6 +273,8 @@ class ImpedanceController(Controller):
         P[K.P_DU_A] = 1.0 - math.exp(-dt / p.uf_rate_T_s)
         P[K.P_HP_A] = (1.0 - math.exp(-dt * p.uf_highpass_rad_s)
                        if p.uf_highpass_rad_s > 0 else 0.0)
+        P[K.P_TR_AV] = 1.0 - math.exp(-2.0 * math.pi * p.transparent_velocity_cutoff_hz * dt)
+        P[K.P_TR_AA] = 1.0 - math.exp(-2.0 * math.pi * p.transparent_accel_cutoff_hz * dt)
         self._coef_dt = dt
 
     # ------------------------------------------------------------------ configuration
@@ -355,6 +360,7 @@ class ImpedanceController(Controller):
         for row in (K.W_DMXF, K.W_DMV, K.W_DUXF, K.W_DUV, K.W_DDLP):
             W[row] = 0.0
         self._P[K.P_DU_STARTED] = 0.0
+        self._P[K.P_TR_STARTED] = 0.0
         if self.reference is not None:
             self.reference.reset(frame)
         self.w = (self.params.fixed_w if self._req_mode == _FIXED
@@ -460,6 +466,9 @@ class ImpedanceController(Controller):
         P[K.P_W] = w
         P[K.P_WD] = w if w > self._w_dm else self._w_dm
         P[K.P_ACTIVE_TR] = 1.0 if self._active == _TRANSPARENT else 0.0
+        if P[K.P_TR_LOOP] != 0.0:
+            K.transparent_loop(dob._M, dob._C, dob._g, q, theta, tau_s, self._V, self._W, P,
+                               dt)
         if K.law_step(dob._M, dob._C, dob._g, tau_hat, kf._X, ref, self._MB, self._V,
                       self._W, P, dt, out):
             self._fault(FAULT_OUTPUT)

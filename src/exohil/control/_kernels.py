@@ -43,13 +43,17 @@ V_CD, V_LAM, V_KZ, V_KV, V_B, V_ACT, V_PAS, V_UMAX, V_QMIN, V_QMAX, V_KINV, V_QL
 N_V = 13
 # W rows
 (W_Z, W_QDR, W_QDDR, W_M, W_DMXF, W_DMV, W_DUXF, W_DUV, W_DDLP, W_U, W_ULAST, W_UOFF, W_T1,
- W_T2, W_QL, W_VL) = range(16)
-N_W = 16
+ W_T2, W_QL, W_VL,
+ # transparent torque loop: previous samples, filtered velocities of q, theta, e = tau_s -
+ # tau_d, filtered acceleration of q, the previous tick's tau_d
+ W_TPQ, W_TPT, W_TPE, W_TVQ, W_TVT, W_TVE, W_TAQ, W_TAUD) = range(24)
+N_W = 24
 # P entries
 (P_L, P_QDLIM, P_DT_DM_A, P_DU_A, P_HP_A, P_W, P_WD, P_ACTIVE_TR, P_ALL_ACT, P_SCALE_KZ,
  P_INV_WNOM, P_KG, P_PHIZ, P_RATE_TERM, P_KT, P_AFF, P_UF_FF, P_HP_ON, P_DAMP, P_WALL_K,
- P_WALL_D, P_PENDING, P_RAMP_T, P_SWITCH_S, P_DU_STARTED, P_SATURATED, P_SCALE_KG) = range(27)
-N_P = 27
+ P_WALL_D, P_PENDING, P_RAMP_T, P_SWITCH_S, P_DU_STARTED, P_SATURATED, P_SCALE_KG,
+ P_TR_LOOP, P_TR_STARTED, P_TR_AV, P_TR_AA, P_TR_OMEGA, P_TR_ZETA) = range(33)
+N_P = 33
 
 # DOB buffer rows (DisturbanceObserver._W)
 D_A, D_ETA, D_TAU, D_B, D_R, D_T = range(6)
@@ -261,6 +265,63 @@ def ref_is_finite(ref):
 
 
 @jit
+def transparent_loop(M, C, g, q, theta, tau_s, V, W, P, dt):  # noqa: N803
+    """The transparent mode's SEA torque loop (used when ``P[P_TR_LOOP]`` is set): the
+    filters of one tick, then the command into ``W[W_U]``:
+
+    ``u = tau_s - k_p e + D thetadot - k_d edot + B qdd``, ``e = tau_s - tau_d``,
+    ``tau_d = M_exo qdd + C_exo qd + g_exo``, ``k_p = B omega^2 / K``,
+    ``k_d = 2 zeta omega B / K``.
+
+    The law of :class:`exohil.sim.baseline_control.TransparentController` (derived and
+    documented there), with ``tau_d`` from the controller's own exo-link model (``M, C, g``
+    of this tick's DOB evaluation) and the same estimators: filtered finite differences
+    (coefficients ``P_TR_AV`` velocity, ``P_TR_AA`` acceleration) of the measured ``q``,
+    ``theta`` and of ``e`` with the previous tick's ``tau_d``. Called every tick in every
+    mode, so the filters are warm when a fault switches to transparent mode.
+    """
+    n = q.shape[0]
+    pq, pt, pe = W[W_TPQ], W[W_TPT], W[W_TPE]
+    vq, vt, ve, aq, taud = W[W_TVQ], W[W_TVT], W[W_TVE], W[W_TAQ], W[W_TAUD]
+    u, t1 = W[W_U], W[W_T1]
+    Bv, kinv = V[V_B], V[V_KINV]
+    if P[P_TR_STARTED] == 0.0:
+        for i in range(n):
+            taud[i] = g[i]
+            pq[i] = q[i]
+            pt[i] = theta[i]
+            pe[i] = tau_s[i] - g[i]
+            vq[i] = 0.0
+            vt[i] = 0.0
+            ve[i] = 0.0
+            aq[i] = 0.0
+        P[P_TR_STARTED] = 1.0
+    al, be = P[P_TR_AV], P[P_TR_AA]
+    inv = 1.0 / dt
+    for i in range(n):
+        vn = (1.0 - al) * vq[i] + al * inv * (q[i] - pq[i])
+        aq[i] = (1.0 - be) * aq[i] + be * inv * (vn - vq[i])
+        vq[i] = vn
+        pq[i] = q[i]
+        vt[i] = (1.0 - al) * vt[i] + al * inv * (theta[i] - pt[i])
+        pt[i] = theta[i]
+        e = tau_s[i] - taud[i]
+        ve[i] = (1.0 - al) * ve[i] + al * inv * (e - pe[i])
+        pe[i] = e
+    # tau_d = M qdd + C qd + g at the new estimates
+    _dot_mv(M, aq, taud)
+    _dot_mv(C, vq, t1)
+    for i in range(n):
+        taud[i] = (taud[i] + t1[i]) + g[i]
+    om, ze, D = P[P_TR_OMEGA], P[P_TR_ZETA], P[P_DAMP]
+    for i in range(n):
+        kp = Bv[i] * om * om * kinv[i]
+        kd = 2.0 * ze * om * Bv[i] * kinv[i]
+        e = tau_s[i] - taud[i]
+        u[i] = (((tau_s[i] - kp * e) + D * vt[i]) - kd * ve[i]) + Bv[i] * aq[i]
+
+
+@jit
 def law_step(M, C, g, th, X, ref, MB, V, W, P, dt, out):  # noqa: N803
     """Steps 5-7 of the tick (after the DOB): eq. vectorz, the active mode's law (eq.
     slow_controller or the transparent law), eq. uf with its options, motor damping, the
@@ -303,8 +364,11 @@ def law_step(M, C, g, th, X, ref, MB, V, W, P, dt, out):  # noqa: N803
             qdd_r[i] = qdd_r[i] * act[i] + X[2, i] * pas[i]
     for i in range(n):
         z[i] = vh[i] - qd_r[i]
-    # ---- the mode's law
-    if P[P_ACTIVE_TR] == 0.0:
+    # ---- the mode's law (the transparent torque loop's u is already in W[W_U])
+    loop = P[P_ACTIVE_TR] != 0.0 and P[P_TR_LOOP] != 0.0
+    if loop:
+        pass
+    elif P[P_ACTIVE_TR] == 0.0:
         kzs = w * P[P_INV_WNOM]
         for i in range(n):
             v = Kz[i] * z[i]
@@ -353,9 +417,11 @@ def law_step(M, C, g, th, X, ref, MB, V, W, P, dt, out):  # noqa: N803
                 t1[i] = s
             for i in range(n):
                 u[i] = u[i] + t1[i] * aff
-    # ---- eq. uf: -K_v (theta_dot - q_dot) (or its options)
+    # ---- eq. uf: -K_v (theta_dot - q_dot) (or its options); motor damping
     dd = X[1, 2 * n:]
-    if P[P_UF_FF] != 0.0:
+    if loop:
+        pass            # the torque loop has its own damping (k_d) and D thetadot
+    elif P[P_UF_FF] != 0.0:
         for i in range(n):
             t2[i] = u[i] * kinv[i]
         if P[P_DU_STARTED] == 0.0:
@@ -376,12 +442,13 @@ def law_step(M, C, g, th, X, ref, MB, V, W, P, dt, out):  # noqa: N803
     else:
         for i in range(n):
             t1[i] = Kv[i] * dd[i]
-    for i in range(n):
-        u[i] = u[i] - t1[i]
-    D = P[P_DAMP]
-    if D > 0.0:
+    if not loop:
         for i in range(n):
-            u[i] = u[i] + (vh[i] + dd[i]) * D
+            u[i] = u[i] - t1[i]
+        D = P[P_DAMP]
+        if D > 0.0:
+            for i in range(n):
+                u[i] = u[i] + (vh[i] + dd[i]) * D
     # ---- joint-limit wall
     wk, wdmp = P[P_WALL_K], P[P_WALL_D]
     if wk > 0.0 or wdmp > 0.0:

@@ -266,10 +266,31 @@ class ControllerParams:
         density ``dob_jerk_psd``): above its bandwidth the DOB passes velocity noise with
         gain ``a = (sigma_1 + 2 beta sigma_2) / 2``, while the control law needs a
         low-lag velocity.
+    transparent_law : {"torque_loop", "feedforward"}
+        The law of transparent mode (also the fallback on any fault). ``"torque_loop"``
+        (:meth:`simulator`'s): the SEA torque loop of
+        :class:`~exohil.sim.baseline_control.TransparentController` to the exo links' own
+        inverse dynamics, ``u = tau_s - k_p e + D thetadot - k_d edot + B qdd`` with its
+        filtered-difference estimators (eq. uf's ``K_v`` term is not added: the loop has its
+        own ``k_d``). ``"feedforward"`` (the default, the earlier law): ``u = C qd + g + k_t
+        tau_hat + a_ff (M + B) qdd - K_v (thetadot - qdot)``. Which one suits a plant must be
+        checked on it (docs/control.md, "Transparent mode and the fault fallback"): on the
+        simulator (light exo link, 1 ms latency, 2048-line encoders) the feedforward law
+        oscillates at ~39 Hz against the torque limit (cuff torque 6.7 N*m, above the 2.9 N*m
+        of the motors off), the torque loop gives 0.55 N*m; on the 2-DoF testbed (heavy
+        link, stiff wearer) the feedforward law halves the interaction torque and the
+        torque loop does not.
+    transparent_omega_rad_s, transparent_zeta : float
+        Natural frequency and damping ratio of the torque loop (``k_p = B omega^2 / K``,
+        ``k_d = 2 zeta omega B / K``); TransparentController's defaults.
+    transparent_velocity_cutoff_hz, transparent_accel_cutoff_hz : float
+        Corners of the torque loop's filtered-difference velocity and acceleration
+        estimates (TransparentController's defaults 40 / 15 Hz; :meth:`simulator` uses 50 Hz
+        for the acceleration, as :func:`exohil.sim.simulate` does with knees only).
     transparent_gain : float
-        Force-feedback gain ``k_t`` of transparent mode (see :class:`ImpedanceController`).
+        Force-feedback gain ``k_t`` of the ``"feedforward"`` transparent law.
     transparent_accel_ff : float
-        Fraction of the estimated ``(M + B) qdd`` fed forward in transparent mode.
+        Fraction of the estimated ``(M + B) qdd`` fed forward by the ``"feedforward"`` law.
     switch_s : float
         Duration of the bumpless ramp after a mode or reference change.
     uf_rate_ff, uf_rate_T_s : float
@@ -323,6 +344,11 @@ class ControllerParams:
     jerk_psd: float = 1e4
     dob_jerk_psd: float | None = 30.0
     deflection_jerk_psd: float = 1e4
+    transparent_law: str = "feedforward"
+    transparent_omega_rad_s: float = 120.0
+    transparent_zeta: float = 0.7
+    transparent_velocity_cutoff_hz: float = 40.0
+    transparent_accel_cutoff_hz: float = 15.0
     transparent_gain: float = 2.0
     transparent_accel_ff: float = 0.0
     switch_s: float = 0.2
@@ -336,7 +362,9 @@ class ControllerParams:
 
     def __post_init__(self):
         for name in ("zeta_bl", "beta", "deriv_T_s", "uf_rate_T_s", "jerk_psd",
-                     "deflection_jerk_psd", "deflection_resolution_rad", "fixed_w"):
+                     "deflection_jerk_psd", "deflection_resolution_rad", "fixed_w",
+                     "transparent_omega_rad_s", "transparent_zeta",
+                     "transparent_velocity_cutoff_hz", "transparent_accel_cutoff_hz"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"ControllerParams.{name} must be finite and > 0, got {v}")
@@ -354,6 +382,9 @@ class ControllerParams:
             a = np.asarray(self.K_v, dtype=float)
             if np.any(~np.isfinite(a)) or np.any(a < 0):
                 raise ParameterError(f"ControllerParams.K_v must be >= 0, got {a}")
+        if self.transparent_law not in ("torque_loop", "feedforward"):
+            raise ParameterError(f"transparent_law must be 'torque_loop' or 'feedforward', "
+                                 f"got {self.transparent_law!r}")
         if self.dob_gain not in ("paper", "per_joint"):
             raise ParameterError(f"dob_gain must be 'paper' or 'per_joint', got "
                                  f"{self.dob_gain!r}")
@@ -376,6 +407,9 @@ class ControllerParams:
         default sensor model; docs/control.md "Closed loop on the simulator"):
         ``K_z = 18``, ``beta = 100``, the known 1 ms sensor latency plus half a tick of
         zero-order hold predicted (``latency_s = 1.5e-3``), ``qdd_r_rate_term=False``,
+        the transparent SEA torque loop (``transparent_law="torque_loop"``, 50 Hz
+        acceleration corner: the earlier law oscillated at 39 Hz on the simulator, so a
+        fault made the robot heavier than switched off; ``exohil control fallback``),
         a speed-limit margin (the fault at 1.25x the SEA's no-load speed, since the
         wearers' knees reach 97 % of it in normal walking), and ``K_z(t) = K_z w /
         w_nominal`` (``scale_K_z_with_w``: through a holding conflict with ``w`` held at
@@ -384,6 +418,7 @@ class ControllerParams:
         [--no-scale-kz]``; at the nominal weight it changes nothing)."""
         base = dict(K_z=18.0, beta=100.0, latency_s=1.5e-3, qdd_r_rate_term=False,
                     scale_K_z_with_w=True, scale_k_g_with_w=True,
+                    transparent_law="torque_loop", transparent_accel_cutoff_hz=50.0,
                     safety=SafetyParams(speed_limit_factor=1.25))
         base.update(kw)
         return cls(**base)

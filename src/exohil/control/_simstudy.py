@@ -127,6 +127,117 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
     return rows
 
 
+def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: float = 5.0,
+                   seed: int = 0, params: ControllerParams | None = None,
+                   settle_s: float = 1.0, **kw) -> dict:
+    """What the wearer feels after a fault: normative walking, one NaN knee-angle reading at
+    ``fault_at_s`` (a real invalid frame: the safety layer latches ``invalid`` and falls back
+    to transparent mode for the rest of the run), against the same walk with the motors off
+    and with the simulator's :class:`~exohil.sim.baseline_control.TransparentController`.
+
+    RMS of the cuff torque ``tau_int`` on the actuated joints from ``fault_at_s + settle_s``
+    to the end (N*m), the share of those ticks at the torque limit, the command's RMS and
+    its per-tick change (99th percentile and max, N*m), and the faults. ``params`` default
+    :meth:`ControllerParams.simulator` with the SEA's motor damping (its
+    ``transparent_law``); ``**kw`` go to :func:`exohil.sim.simulate` (e.g. ``sea``).
+    """
+    from exohil.errors import ParameterError
+    from exohil.sim import simulate
+    if not (0.0 < fault_at_s and fault_at_s + settle_s < seconds):
+        raise ParameterError(f"need 0 < fault_at_s and fault_at_s + settle_s < seconds, got "
+                             f"{fault_at_s}, {settle_s}, {seconds}")
+    sea = kw.pop("sea", None) or _sea(None)
+    p = params if params is not None else ControllerParams.simulator(
+        motor_damping=sea.damping_nms_per_rad)
+    from exohil.data import JOINTS
+    act = tuple(kw.pop("actuated", ("knee_l", "knee_r")))
+    bad = JOINTS.index(act[0])        # the plant's frames are in JOINTS order
+    injected = []
+
+    def inject(controller, frame, t_s):
+        if t_s >= fault_at_s and not injected:
+            frame.q[bad] = math.nan
+            injected.append(float(t_s))
+        return None
+
+    out = {}
+    for mode in ("normative", "motors_off", "transparent"):
+        log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
+                       control_params=p if mode == "normative" else None,
+                       score_fn=inject if mode == "normative" else None, actuated=act,
+                       **kw)
+        assert tuple(log.joints) == tuple(JOINTS)
+        c = [log.joints.index(j) for j in act]
+        k = log.t >= fault_at_s + settle_s
+        u = log.u[:, c]
+        du = np.abs(np.diff(u, axis=0))[k[1:]]
+        out[mode] = {"cuff_rms_nm": _rms(log.tau_int[k][:, c]),
+                     "u_rms_nm": _rms(u[k]),
+                     "du_p99_nm": float(np.percentile(du, 99)) if du.size else math.nan,
+                     "du_max_nm": float(du.max()) if du.size else math.nan,
+                     "limit_share": float(np.mean(np.abs(u[k]) >= 0.999 * sea.torque_limit_nm)),
+                     "faults": list(log.metrics.get("faults", []))}
+        if mode == "normative":
+            kb = (log.t >= 2.0) & (log.t < fault_at_s)
+            out["before_fault_cuff_rms_nm"] = _rms(log.tau_int[kb][:, c])
+    if not injected:
+        raise ParameterError("the fault was never injected (no controller tick after "
+                             "fault_at_s)")
+    after = out.pop("normative")
+    return {"wearer": wearer, "seconds": float(seconds), "fault_at_s": injected[0],
+            "transparent_law": p.transparent_law, "after_fault": after,
+            "before_fault_cuff_rms_nm": out.pop("before_fault_cuff_rms_nm"),
+            "motors_off": out["motors_off"], "transparent_baseline": out["transparent"],
+            "ratio_motors_off_to_fallback": out["motors_off"]["cuff_rms_nm"]
+            / after["cuff_rms_nm"]}
+
+
+def per_wearer(dataset, wearers: Sequence[int] | None = None, *, seconds: float = 30.0,
+               seed: int = 0, params: ControllerParams | None = None, sea=None,
+               progress: Callable[[int], None] | None = None, **kw) -> dict:
+    """The three issue-5 ratios for each wearer of ``dataset`` (default: all), and their
+    spread: does a number measured on wearer 0 hold for the others?
+
+    Per wearer: :func:`closed_loop` in normative mode (``params`` default
+    :meth:`ControllerParams.simulator` with the SEA's motor damping) and
+    :func:`transparency`. ``summary`` gives, per ratio, the median, min, max and the number
+    of wearers meeting the issue's target (residual <= 0.20, observer error <= 0.15,
+    transparency >= 5x). ``**kw`` go to :func:`exohil.sim.simulate`.
+    """
+    from exohil.errors import ParameterError
+    n_all = len(dataset.wearers)
+    wearers = list(range(n_all)) if wearers is None else [int(w) for w in wearers]
+    if not wearers:
+        raise ParameterError("per_wearer needs at least one wearer")
+    bad = [w for w in wearers if not 0 <= w < n_all]
+    if bad:
+        raise ParameterError(f"wearer indices {bad} outside 0..{n_all - 1} of this cohort")
+    sea = _sea(None) if sea is None else sea
+    p = params if params is not None else ControllerParams.simulator(
+        motor_damping=sea.damping_nms_per_rad)
+    rows = []
+    for w in wearers:
+        m = closed_loop(dataset, w, seconds=seconds, seed=seed, sea=sea, params=p, **kw)
+        tr = transparency(dataset, w, seconds=seconds, seed=seed, sea=sea)
+        rows.append({"wearer": w, "wearer_id": dataset.wearers[w].wearer_id, **m,
+                     "transparent_tau_e_ratio": tr["tau_e_ratio"],
+                     "transparent_tau_int_ratio": tr["tau_int_ratio"],
+                     "transparency": {k: tr[k] for k in ("transparent", "motors_off")}})
+        if progress is not None:
+            progress(1)
+    targets = {"impedance_residual_ratio": ("<=", 0.20), "dob_error_ratio": ("<=", 0.15),
+               "transparent_tau_int_ratio": (">=", 5.0),
+               "transparent_tau_e_ratio": (">=", 5.0)}
+    summary = {}
+    for key, (op, lim) in targets.items():
+        v = np.array([r[key] for r in rows], dtype=float)
+        met = v <= lim if op == "<=" else v >= lim
+        summary[key] = {"median": float(np.median(v)), "min": float(v.min()),
+                        "max": float(v.max()), "target": f"{op} {lim:g}",
+                        "n_met": int(met.sum()), "n": int(v.size)}
+    return {"seconds": float(seconds), "seed": int(seed), "rows": rows, "summary": summary}
+
+
 class DetectorScore:
     """``score_fn`` for :func:`exohil.sim.simulate` from a trained anomaly detector
     (:func:`exohil.learning.anomaly.load_detector`) through its
