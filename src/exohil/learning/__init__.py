@@ -8,6 +8,8 @@ _LAZY = {
     "VAEDetector": "exohil.learning.anomaly",
     "StreamingScorer": "exohil.learning.anomaly",
     "WindowSpec": "exohil.learning.anomaly",
+    "PhaseTemplate": "exohil.learning.anomaly",
+    "fit_template": "exohil.learning.anomaly",
     "load_detector": "exohil.learning.anomaly",
     "TaskTranslator": "exohil.learning.translator",
     "train_translators": "exohil.learning.translator",

@@ -84,12 +84,15 @@ def _anomaly(out, m) -> list[Section]:
     if "baselines" in b:
         def both(v, sc):
             d = v.get(sc) if isinstance(v, dict) else None
-            return d.get("both") if isinstance(d, dict) else d
+            # a torque-only baseline (the non-learned template energy) has no "both"
+            return d.get("both", d.get("torque")) if isinstance(d, dict) else d
 
         rows = [[name] + [both(v, sc) for sc in b.get("auc", {})]
                 for name, v in b["baselines"].items()]
         s.tables.append(Table(["baseline"] + list(b.get("auc", {})), rows,
-                              "Baselines on the same windows (AUC, both inputs, medium)"))
+                              "Baselines on the same windows (AUC, medium; both inputs, or "
+                              "torque where a baseline has only that, e.g. the template "
+                              "energy)"))
     s.paragraphs.append(
         f"The paper reports (Fig. 9, {PAPER}) that the detector using both torque and encoder "
         f"inputs has a higher AUC than either single input in asynchronisation and "
