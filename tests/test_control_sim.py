@@ -211,8 +211,12 @@ def test_cli_simulate_normative_json_and_figure(cohort, tmp_path):
     d = json.loads(res.stdout.strip().splitlines()[-1])
     assert png.is_file() and d["stand_in_score"] is True and d["plant"] == "sim"
     assert d["hold_s"][0] < d["hold_s"][1] <= 9.0
+    assert d["severity"] == "medium" and "w_back_s_after_end" in d
     res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--plant", "moon"])
     assert res.exit_code == 2
+    res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--cohort", str(path),
+                              "--severity", "extreme"])
+    assert res.exit_code != 0 and "--severity must be" in res.output
 
 
 def test_simulator_preset_step_is_allocation_free(models, traced_growth):

@@ -73,7 +73,33 @@ def test_detector_score_pushes_the_encoder_phase_not_the_reference_phase():
     q = _knee(np.arange(0, 2, dt))
     ds = DetectorScore.__new__(DetectorScore)
     ds.scorer, ds.phase, ds._i = _Recorder(), EncoderPhase(dt), joints.index("knee_l")
+    ds.warmup_s, ds._t0 = 0.0, None
     for k, v in enumerate(q):
         frame = _Frame(np.array([0.1, v, -0.1, 0.0]))
         assert ds(_Ctrl(), frame, k * dt) is None
     assert np.array_equal(np.array(ds.scorer.phases), oscillator_phase(q, dt))
+
+
+class _Emitter(_Recorder):
+    """Emits a score on every push."""
+
+    def push(self, tau, q, phase):
+        super().push(tau, q, phase)
+        self.score = 0.5
+        return True
+
+
+def test_detector_score_is_silent_during_the_warmup():
+    """No score reaches the controller before warmup_s (the detector never saw the
+    start-up), but the stream is pushed from the first tick (windows fill meanwhile)."""
+    joints = ("hip_l", "knee_l", "hip_r", "knee_r")
+    dt = 1e-3
+    ds = DetectorScore.__new__(DetectorScore)
+    ds.scorer, ds.phase, ds._i = _Emitter(), EncoderPhase(dt), joints.index("knee_l")
+    ds.warmup_s, ds._t0 = 0.5, None
+    t0 = 10.0
+    out = [ds(_Ctrl(), _Frame(np.array([0.1, 0.2, -0.1, 0.0])), t0 + k * dt)
+           for k in range(1000)]
+    first = next(k for k, v in enumerate(out) if v is not None)
+    assert first == 500 and all(v == 0.5 for v in out[first:])
+    assert len(ds.scorer.phases) == 1000

@@ -31,6 +31,22 @@ def _cohort(path):
     return Dataset.load(path)
 
 
+def _w_timing(t, w, on: float, off: float, w_normal) -> dict:
+    """When ``w`` leaves its normal level after the hold's onset (below 0.98 x the normal
+    mean) and when it is back after the hold's end (above 0.95 x), in s after the onset / end
+    (None: never)."""
+    import numpy as np
+    if w_normal is None or not np.isfinite(w_normal):
+        return {"w_leaves_s_after_onset": None, "w_back_s_after_end": None}
+    k = np.flatnonzero((t >= on) & (w < 0.98 * w_normal))
+    leaves = float(t[k[0]] - on) if k.size else None
+    back = None
+    if leaves is not None:
+        k2 = np.flatnonzero((t >= off) & (w > 0.95 * w_normal))
+        back = float(t[k2[0]] - off) if k2.size else None
+    return {"w_leaves_s_after_onset": leaves, "w_back_s_after_end": back}
+
+
 @figure_app.command("impedance")
 @handle_errors
 def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to write."),
@@ -46,6 +62,11 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
                          None, "--anomaly-model",
                          help="Trained detector file (exohil.learning.anomaly); default: "
                               "a stand-in score (sim only)."),
+                     severity: str = typer.Option(
+                         "medium", "--severity",
+                         help="Holding severity (sim): low | medium | high (5 / 15 / 30 % of "
+                              "the wearer's peak knee moment; the paper's participant held "
+                              "the robot on purpose)."),
                      json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Score, w(s) and z through a holding conflict (like the paper's Fig. 12)."""
     import numpy as np
@@ -65,7 +86,10 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
         ds = _cohort(cohort)
         say("simulating wearer 0: calibration run, then normative walking with a holding "
             f"conflict ({'trained detector' if det is not None else 'stand-in score'})")
-        log = sim_holding_run(ds, 0, seconds=seconds, seed=seed, detector=det)
+        if severity not in ("low", "medium", "high"):
+            raise ParameterError(f"--severity must be low, medium or high, got {severity!r}")
+        log = sim_holding_run(ds, 0, seconds=seconds, seed=seed, detector=det,
+                              severity=severity)
         path = plot_impedance_figure(log, out, stand_in=det is None,
                                      plant="exohil simulator, wearer 0 walking",
                                      score_name="deviation of the knees' tau_hat from a "
@@ -82,7 +106,9 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
                "w_mean_after": float(log["w"][k_after].mean()) if k_after.any() else None,
                "z_rms_normal": float(np.sqrt(np.mean(log["z"][k_norm] ** 2))),
                "z_rms_hold": float(np.sqrt(np.mean(log["z"][k_hold] ** 2))),
+               "severity": severity,
                "faults": log["metrics"].get("faults", [])}
+        res.update(_w_timing(t, log["w"], on, off, res["w_mean_normal"]))
         say(f"wrote {path}: w mean {res['w_mean_normal']:.2f} before, min "
             f"{res['w_min_hold']:.2f} while held; z RMS {res['z_rms_normal']:.2f} / "
             f"{res['z_rms_hold']:.2f} rad/s")

@@ -246,18 +246,33 @@ class DetectorScore:
     on: the controller maps NaN to the floor of ``w``). The phase is the one the detector was
     trained on: the adaptive oscillator on the measured ``phase_joint`` angle
     (:class:`exohil.learning._anomaly_source.EncoderPhase`), not the controller's reference
-    phase (which is phase-locked to the detected heel strikes and is a different signal)."""
+    phase (which is phase-locked to the detected heel strikes and is a different signal).
 
-    def __init__(self, detector, joints, dt: float = 1e-3, phase_joint: str = "knee_l"):
+    No score is returned before ``warmup_s`` (default 3 s; the stream is pushed from the
+    first tick): the detector's training recordings drop their first 3 s (the oscillator's
+    lock-in and the plant's start-up, docs/anomaly.md), so its scores there are out of
+    distribution; without this the trained VAE drove ``w`` to 0.65 at 1-2 s of the Fig. 12
+    run, a false alarm of the start-up."""
+
+    def __init__(self, detector, joints, dt: float = 1e-3, phase_joint: str = "knee_l",
+                 warmup_s: float = 3.0):
+        from exohil.errors import ParameterError
         from exohil.learning._anomaly_source import EncoderPhase
         from exohil.learning.anomaly import StreamingScorer
+        if not (math.isfinite(warmup_s) and warmup_s >= 0):
+            raise ParameterError(f"DetectorScore needs warmup_s >= 0, got {warmup_s}")
         self.scorer = StreamingScorer(detector, dt, joints=tuple(joints))
         self.phase = EncoderPhase(dt)
         self._i = list(joints).index(phase_joint)
+        self.warmup_s = float(warmup_s)
+        self._t0 = None
 
     def __call__(self, controller, frame, t_s):
+        if self._t0 is None:
+            self._t0 = t_s
         phase = self.phase.push(float(frame.q[self._i]))
-        if self.scorer.push(frame.tau_spring, frame.q, phase):
+        if self.scorer.push(frame.tau_spring, frame.q, phase) and \
+                t_s - self._t0 >= self.warmup_s:
             return self.scorer.score
         return None
 

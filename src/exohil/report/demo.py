@@ -130,8 +130,11 @@ def _stage_impedance(ctx: Pipeline) -> dict:
     cfg: DemoConfig = ctx.config
     cohort = Dataset.load(ctx.out / "cohort.h5")
     det = load_detector(ctx.out / "models" / "anomaly.npz")
+    # a deliberate hold (30 % of the wearer's peak knee moment): the paper's participant
+    # held the robot on purpose; a medium hold (15 %) is not separated by the VAE from normal
+    # walking well enough to calibrate w on (docs/control.md, Fig. 12)
     log = sim_holding_run(cohort, 0, seconds=12.0 if cfg.quick else 20.0, seed=cfg.seed,
-                          detector=det)
+                          detector=det, severity="high")
     fig = plot_impedance_figure(log, ctx.out / "figures" / "fig12_impedance.png",
                                 stand_in=False, plant="exohil simulator, wearer 0 walking",
                                 score_name="VAE anomaly score (calibrated)")
@@ -151,8 +154,9 @@ def _stage_impedance(ctx: Pipeline) -> dict:
                         "and impedance vector z through a holding conflict (shaded).":
                         _rel(ctx, fig)},
             "paragraphs": [
-                "Normative walking of wearer 0 on the simulator; a holding conflict (an "
-                "external torque resisting the knee) is applied between the shaded times. "
+                "Normative walking of wearer 0 on the simulator; a deliberate holding "
+                "conflict (an external torque resisting the knee, 30 % of the wearer's peak "
+                "knee moment) is applied between the shaded times. "
                 "The trained VAE scores the robot's own signals; the score is calibrated on "
                 "conflict-free walking so that w(s) sits at its nominal value there"
                 + (", and on a labelled hold of another seed (its median score maps to w = 1)."
