@@ -4,7 +4,6 @@ guard, allocation-free update, online DMP learning from an oscillator-driven str
 from __future__ import annotations
 
 import math
-import tracemalloc
 
 import numpy as np
 import pytest
@@ -50,21 +49,15 @@ def test_windup_guard_bounds_covariance_of_unexcited_direction():
     np.testing.assert_allclose(rls.coef_.sum(), 2.0, atol=1e-6)
 
 
-def test_update_is_allocation_free():
+def test_update_is_allocation_free(traced_growth):
     rls = RecursiveLeastSquares(20, 2, forgetting=0.999)
     rng = np.random.default_rng(3)
     xs = [rng.normal(size=20) for _ in range(500)]
     ys = [rng.normal(size=2) for _ in range(500)]
-    for _ in range(2):
-        tracemalloc.start()
-        base, _ = tracemalloc.get_traced_memory()
-        tracemalloc.reset_peak()
-        for x, y in zip(xs, ys, strict=True):
-            rls.update(x, y)
-        now, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    assert now - base <= 64
-    assert peak - base < 512, peak - base
+    grown, peak = traced_growth(lambda k: rls.update(xs[k % 500], ys[k % 500]), warm=500,
+                                n=500)
+    assert grown <= 64
+    assert peak < 512, peak
 
 
 def test_online_dmp_learning_matches_batch_fit():
@@ -101,7 +94,7 @@ def test_bad_inputs():
         least_squares(np.eye(3), np.ones((3, 1)), ridge=-1.0)
 
 
-def test_features_in_place_matches_basis_and_does_not_allocate():
+def test_features_in_place_matches_basis_and_does_not_allocate(traced_growth):
     dmp = RhythmicDMP(2, convention="authors")
     buf = np.empty(20)
     for ph in (0.0, 1.3, 5.9, 40.0):
@@ -110,15 +103,9 @@ def test_features_in_place_matches_basis_and_does_not_allocate():
     rls = RecursiveLeastSquares(20, 2)
     q = np.zeros(2)
     phases = [0.001 * i for i in range(500)]
-    for _ in range(2):
-        tracemalloc.start()
-        base, _ = tracemalloc.get_traced_memory()
-        tracemalloc.reset_peak()
-        for ph in phases:
-            rls.update(dmp.features(ph, buf), q)
-        now, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    assert now - base <= 64 and peak - base < 512, (now - base, peak - base)
+    grown, peak = traced_growth(lambda k: rls.update(dmp.features(phases[k % 500], buf), q),
+                                warm=500, n=500)
+    assert grown <= 64 and peak < 512, (grown, peak)
 
 
 def test_public_api_is_documented():

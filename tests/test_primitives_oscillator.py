@@ -4,7 +4,6 @@ stop-then-start, eq. omega over active joints, allocation-free step, errors."""
 from __future__ import annotations
 
 import math
-import tracemalloc
 import warnings
 
 import numpy as np
@@ -123,23 +122,15 @@ def test_omega_c_is_mean_over_active_joints():
     assert om_first == pytest.approx(first.omega_[0], rel=1e-12)
 
 
-def test_step_is_allocation_free():
+def test_step_is_allocation_free(traced_growth):
     rng = np.random.default_rng(4)
     osc = AdaptiveOscillator(4)
     qs = [0.4 * np.cos(TWO_PI * i * DT + np.arange(4)) + 0.01 * rng.normal(size=4)
           for i in range(1000)]
-    for q in qs:
-        osc.step(q, DT)
-    for _ in range(2):                      # second pass measured (free lists filled)
-        tracemalloc.start()
-        base, _ = tracemalloc.get_traced_memory()
-        tracemalloc.reset_peak()
-        for q in qs:
-            osc.step(q, DT)
-        now, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    assert now - base <= 64
-    assert peak - base < 512, peak - base
+    # two unmeasured passes (the interpreter's free lists filled), then one traced
+    grown, peak = traced_growth(lambda k: osc.step(qs[k % 1000], DT), warm=2000, n=1000)
+    assert grown <= 64
+    assert peak < 512, peak
 
 
 def test_bad_inputs():
