@@ -381,7 +381,12 @@ class ImpedanceController(Controller):
                 self._pending = True
 
     def _hold(self, out: np.ndarray, dt: float, decay: bool) -> np.ndarray:
-        # no usable measurement: keep (or decay towards 0) the last command
+        # no usable measurement: keep (or decay towards 0) the last command. At the next
+        # usable frame the law resumes through the bumpless ramp (from the held command),
+        # and the transparent torque loop's finite differences restart (a difference over
+        # the skipped ticks divided by one tick would be a velocity / acceleration spike)
+        self._pending = True
+        self._P[K.P_TR_STARTED] = 0.0
         if decay:
             f = math.exp(-dt / self.params.safety.off_tau_s) if (
                 dt == dt and 0 < dt < 1.0 and self.params.safety.off_tau_s > 0) else 0.0
