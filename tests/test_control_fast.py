@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exohil.control import ControllerParams, CycleReference, build_controller
+from exohil.control import ControllerParams, CycleReference, SafetyParams, build_controller
 from exohil.control._testbed import TwoLinkLeg, gait_cycle
 from exohil.runtime.interfaces import SensorFrame
 
@@ -31,7 +31,8 @@ SCENARIOS = {
                                                 uf_rate_ff=0.5, transparent_law="feedforward"),
                             None, ()),
     "events": ("normative", dict(uf_highpass_rad_s=20.0, scale_K_z_with_w=True,
-                                 latency_s=1e-3, transparent_law="feedforward"), None,
+                                 latency_s=1e-3, transparent_law="feedforward",
+                                 safety=SafetyParams(predict_through_gaps=False)), None,
                ("score", "switch", "nan", "stale", "wall", "clear")),
 }
 

@@ -206,6 +206,7 @@ class ImpedanceController(Controller):
         self._u_last, self._u_off = W[K.W_ULAST], W[K.W_UOFF]
         self._dd_lp = W[K.W_DDLP]   # low-passed deflection rate (uf_highpass_rad_s)
         self._defl = np.zeros(n)
+        self._tau_last = np.zeros(n)   # last usable spring torque (the DOB through a gap)
         self._MB = np.zeros((n, n))
         self.tau_hat = self.dob.tau_hat
         # scalars of the compiled law
@@ -244,6 +245,8 @@ class ImpedanceController(Controller):
         self._ramp_t = 0.0
         self._t_last = -math.inf
         self._stale_t = 0.0
+        self._gap_s = 0.0
+        self._reseed = False
         self._started = False
         self._w_dt = -1.0
         self._w_a = 1.0
@@ -348,8 +351,10 @@ class ImpedanceController(Controller):
         q0 = q if ok else np.zeros(self.n)
         if ok:
             np.multiply(frame.tau_spring, self._K_inv, out=self._defl)
+            self._tau_last[:] = frame.tau_spring
         else:
             self._defl[:] = 0.0
+            self._tau_last[:] = 0.0
         m = self._meas
         m[: self.n] = q0
         m[self.n: 2 * self.n] = q0
@@ -371,7 +376,23 @@ class ImpedanceController(Controller):
         self._ramp_t = 0.0
         self._t_last = frame.t_s if math.isfinite(frame.t_s) else -math.inf
         self._stale_t = 0.0
+        self._gap_s = 0.0
+        self._reseed = False
         self._started = True
+
+    def _reseed_estimators(self, q: np.ndarray, tau_s: np.ndarray) -> None:
+        """After a gap longer than the prediction allows: the estimators restart at this
+        frame (angle and deflection measured, velocity and acceleration 0), as at reset."""
+        n = self.n
+        np.multiply(tau_s, self._K_inv, out=self._defl)
+        m = self._meas
+        m[:n] = q
+        m[n:2 * n] = q
+        m[2 * n:] = self._defl
+        self.kf.reset(m)
+        self.dob.reset(q, self.qd_hat)
+        self._tau_last[:] = tau_s
+        self._reseed = False
 
     def _fault(self, bit: int) -> None:
         if not self.fault & bit:
@@ -380,13 +401,29 @@ class ImpedanceController(Controller):
                 self._active = _TRANSPARENT
                 self._pending = True
 
-    def _hold(self, out: np.ndarray, dt: float, decay: bool) -> np.ndarray:
+    def _hold(self, out: np.ndarray, dt: float, decay: bool,
+              predict: bool = True) -> np.ndarray:
         # no usable measurement: keep (or decay towards 0) the last command. At the next
         # usable frame the law resumes through the bumpless ramp (from the held command),
         # and the transparent torque loop's finite differences restart (a difference over
-        # the skipped ticks divided by one tick would be a velocity / acceleration spike)
+        # the skipped ticks divided by one tick would be a velocity / acceleration spike).
+        # The estimators predict through a short gap (SafetyParams.predict_through_gaps)
+        # and restart from the next usable frame after a longer one.
         self._pending = True
         self._P[K.P_TR_STARTED] = 0.0
+        s = self.params.safety
+        if predict and s.predict_through_gaps and dt == dt and 0.0 < dt < 1.0:
+            self._gap_s += dt
+            if self._gap_s <= s.stale_timeout_s:
+                kf = self.kf
+                if dt != kf._dt:
+                    kf._set_dt(dt)
+                K.kalman_predict(kf._F, kf._X, kf._Xp)
+                # the observer integrates on with the predicted state and the last usable
+                # spring torque (else its state lags the gap and tau_hat jumps after it)
+                self.dob.step(self._q_dob, self._qd_dob, self._tau_last, dt)
+            else:
+                self._reseed = True
         if decay:
             f = math.exp(-dt / self.params.safety.off_tau_s) if (
                 dt == dt and 0 < dt < 1.0 and self.params.safety.off_tau_s > 0) else 0.0
@@ -433,18 +470,22 @@ class ImpedanceController(Controller):
         if dt != kf._dt:
             kf._set_dt(dt)
         # ---- 2. estimators (+ speed / range checks): NaN/inf/overflow -> invalid frame
+        if self._reseed and math.isfinite(float(np.sum(q)) + float(np.sum(tau_s))):
+            self._reseed_estimators(q, tau_s)
         code = K.estimate(q, theta, tau_s, kf._X, kf._Xp, kf._F, kf._k, self._meas,
                           self._V, self._W, P)
         if code < 0:
             self._fault(FAULT_INVALID)
             return self._hold(out, dt, True)
         self._t_last = t_s
+        self._gap_s = 0.0
         if code & FAULT_SPEED:
             self._fault(FAULT_SPEED)
         if code & FAULT_JOINT:
             self._fault(FAULT_JOINT)
         dob = self.dob
         tau_hat = dob.step(self._q_dob, self._qd_dob, tau_s, dt)
+        self._tau_last[:] = tau_s
         # ---- 3. weight
         if dt != self._w_dt:
             self._w_dt = dt
@@ -477,7 +518,7 @@ class ImpedanceController(Controller):
         if K.law_step(dob._M, dob._C, dob._g, tau_hat, kf._X, ref, self._MB, self._V,
                       self._W, P, dt, out):
             self._fault(FAULT_OUTPUT)
-            return self._hold(out, dt, True)
+            return self._hold(out, dt, True, predict=False)   # the estimators ran
         if P[K.P_SATURATED] != 0.0:
             self.n_saturated += 1
         return out

@@ -78,6 +78,18 @@ def kalman_update(F, K, X, Xp, meas):  # noqa: N803
 
 
 @jit
+def kalman_predict(F, X, Xp):  # noqa: N803
+    """The prediction of :func:`kalman_update` alone, ``X = F X`` in place (a tick without
+    a measurement)."""
+    m = X.shape[1]
+    for c in range(m):
+        for i in range(3):
+            Xp[i, c] = F[i, 0] * X[0, c] + F[i, 1] * X[1, c] + F[i, 2] * X[2, c]
+        for i in range(3):
+            X[i, c] = Xp[i, c]
+
+
+@jit
 def filtered_derivative_update(x, xf, value, a, dt):
     """``s / (T s + 1)`` discretised (see :class:`~exohil.control.FilteredDerivative`):
     ``value = a (x - xf)``, ``xf += value``, ``value *= 1/dt``; ``a = 1 - exp(-dt/T)``."""

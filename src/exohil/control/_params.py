@@ -188,6 +188,12 @@ class SafetyParams:
         A frame whose ``t_s`` has not advanced for this long is stale: fault.
     off_tau_s : float
         While frames are invalid the command decays to 0 with this time constant.
+    predict_through_gaps : bool
+        On a tick without a usable frame (stale or invalid), step the joint and deflection
+        estimators' prediction only (constant acceleration), for at most
+        ``stale_timeout_s``, so the first fresh frame after a short gap is not one tick's
+        innovation carrying the whole gap; after a longer gap they restart at the next
+        usable frame. False: the estimators skip such ticks (the behaviour before).
     """
 
     torque_limit: float | None = None
@@ -198,6 +204,7 @@ class SafetyParams:
     wall_damping: float = 5.0
     stale_timeout_s: float = 0.01
     off_tau_s: float = 0.02
+    predict_through_gaps: bool = True
 
     def __post_init__(self):
         if not (math.isfinite(self.speed_limit_factor) and self.speed_limit_factor > 0):
