@@ -9,6 +9,7 @@ import tracemalloc
 import numpy as np
 import pytest
 import torch
+from _helpers import push_stream
 
 from exohil.errors import ModelMismatchError
 from exohil.learning.anomaly import (
@@ -21,6 +22,7 @@ from exohil.learning.anomaly import (
 )
 
 torch.set_num_threads(1)
+
 
 SPEC = WindowSpec(window_s=0.5, stride_s=0.2, sample_rate_hz=100.0, feature_rate_hz=20.0)
 
@@ -41,17 +43,9 @@ def det():
     return VAEDetector(SPEC, hidden=16, latent=3, epochs=10, batch_size=64).fit(X)
 
 
-def run(scorer, tau, q, ph):
-    out = []
-    for k in range(ph.size):
-        if scorer.push(tau[k], q[k], ph[k]):
-            out.append((k, scorer.score, scorer.valid))
-    return out
-
-
 def test_stream_equals_batch(det):
     tau, q, ph = stream(437, seed=1)
-    got = run(det.streaming_scorer(0.01), tau, q, ph)
+    got = push_stream(det.streaming_scorer(0.01), tau, q, ph)
     want = det.score_samples(make_windows(build_features(tau, q, ph, SPEC), SPEC))
     assert [k for k, _, _ in got] == list(window_end_index(437, SPEC))
     np.testing.assert_allclose([s for _, s, _ in got], want, rtol=1e-9)
@@ -62,7 +56,7 @@ def test_stream_equals_batch(det):
 def test_short_stream_yields_no_score(det):
     sc = det.streaming_scorer(0.01)
     tau, q, ph = stream(SPEC.window_samples - 1)
-    assert run(sc, tau, q, ph) == []
+    assert push_stream(sc, tau, q, ph) == []
     assert sc.n_scores == 0 and math.isnan(sc.score) and not sc.valid
     assert sc.push(tau[0], q[0], ph[0])                  # the sample completing the window
     sc.reset()
@@ -72,7 +66,7 @@ def test_short_stream_yields_no_score(det):
 def test_nan_sample_invalidates_only_windows_containing_it(det):
     tau, q, ph = stream(300, seed=2)
     tau[120, 1] = np.nan
-    got = run(det.streaming_scorer(0.01), tau, q, ph)
+    got = push_stream(det.streaming_scorer(0.01), tau, q, ph)
     for k, s, valid in got:
         contains = k - SPEC.window_samples < 120 <= k
         assert valid is (not contains)
@@ -85,7 +79,7 @@ def test_inf_phase_or_angle_invalidates_without_raising(det):
     ph = ph.copy()
     ph[60] = np.inf
     q[200, 0] = -np.inf
-    got = run(det.streaming_scorer(0.01), tau, q, ph)
+    got = push_stream(det.streaming_scorer(0.01), tau, q, ph)
     bad = [k for k, _, v in got if not v]
     assert bad and all(k - SPEC.window_samples < 60 <= k or k - SPEC.window_samples < 200 <= k
                        for k in bad)
@@ -94,13 +88,13 @@ def test_inf_phase_or_angle_invalidates_without_raising(det):
 
 def test_stream_joint_order_is_mapped(det):
     tau, q, ph = stream(200, seed=3)
-    ref = run(det.streaming_scorer(0.01), tau, q, ph)
+    ref = push_stream(det.streaming_scorer(0.01), tau, q, ph)
     # stream carries (hip_l, knee_r, knee_l): model picks its knees by name
     extra = np.zeros((200, 1))
     tau3 = np.c_[extra, tau[:, 1], tau[:, 0]]
     q3 = np.c_[extra, q[:, 1], q[:, 0]]
     sc = StreamingScorer(det, 0.01, joints=("hip_l", "knee_r", "knee_l"))
-    np.testing.assert_allclose([s for _, s, _ in run(sc, tau3, q3, ph)],
+    np.testing.assert_allclose([s for _, s, _ in push_stream(sc, tau3, q3, ph)],
                                [s for _, s, _ in ref], rtol=1e-12)
 
 

@@ -11,6 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from _helpers import push_stream
 
 from exohil.errors import FormatError, ModelMismatchError, ParameterError
 from exohil.learning.anomaly import (
@@ -30,6 +31,7 @@ from exohil.learning.anomaly import (
 )
 
 torch.set_num_threads(1)
+
 
 SPEC = WindowSpec(window_s=0.5, stride_s=0.2, sample_rate_hz=100.0, feature_rate_hz=20.0,
                   template="torque", template_bins=20)
@@ -141,14 +143,6 @@ def det():
     return d.calibrate_wearer_stream(tau2, q2, ph2)
 
 
-def run(scorer, tau, q, ph):
-    out = []
-    for k in range(ph.size):
-        if scorer.push(tau[k], q[k], ph[k]):
-            out.append((k, scorer.score, scorer.valid))
-    return out
-
-
 def test_calibrate_wearer_stream_learns_template_and_scale(det):
     tau2, q2, ph2 = stream(1500, seed=9)
     assert det.template_.kind == "wearer"
@@ -161,7 +155,7 @@ def test_stream_equals_batch_with_template_and_nan_phase(det):
     tau, q, ph = stream(437, seed=1)
     ph = ph.copy()
     ph[200] = np.inf
-    got = run(det.streaming_scorer(0.01), tau, q, ph)
+    got = push_stream(det.streaming_scorer(0.01), tau, q, ph)
     want = det.score_samples(make_windows(det.features(tau, q, ph), SPEC))
     assert [k for k, _, _ in got] == list(window_end_index(437, SPEC))
     np.testing.assert_allclose([s for _, s, _ in got], want, rtol=1e-9)
@@ -174,7 +168,7 @@ def test_stream_equals_batch_with_template_and_nan_phase(det):
         tau0, q0, ph0, tor)), tor)
     dt = VAEDetector(tor, hidden=8, latent=2, epochs=2).fit(X)
     dt.set_template(det.template_)
-    got = run(dt.streaming_scorer(0.01), tau, q, ph)
+    got = push_stream(dt.streaming_scorer(0.01), tau, q, ph)
     want = dt.score_samples(make_windows(dt.features(tau, q, ph), tor))
     np.testing.assert_allclose([s for _, s, _ in got], want, rtol=1e-9)
     assert any(not v for _, _, v in got)
@@ -214,9 +208,9 @@ def test_save_load_round_trip_with_template(det, tmp_path):
     np.testing.assert_array_equal(d2.template_.std, det.template_.std)
     assert d2.template_.kind == "wearer" and d2.template_.channels == SPEC.template_channels
     tau, q, ph = stream(400, seed=3)
-    np.testing.assert_allclose([s for _, s, _ in run(d2.streaming_scorer(0.01), tau, q, ph)],
-                               [s for _, s, _ in run(det.streaming_scorer(0.01), tau, q, ph)],
-                               rtol=1e-12)
+    got = push_stream(d2.streaming_scorer(0.01), tau, q, ph)
+    want = push_stream(det.streaming_scorer(0.01), tau, q, ph)
+    np.testing.assert_allclose([s for _, s, _ in got], [s for _, s, _ in want], rtol=1e-12)
     with np.load(p, allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(str(arrays["meta"]))
@@ -254,7 +248,7 @@ def test_model_without_template_keeps_working_and_template_model_needs_one(tmp_p
     np.savez(tmp_path / "old.npz", **arrays)
     old = load_detector(tmp_path / "old.npz", expect=raw)   # bins do not matter for "none"
     assert old.template_ is None and old.spec == replace(raw, template_bins=50)
-    assert run(old.streaming_scorer(0.01), tau[:300], q[:300], ph[:300])
+    assert push_stream(old.streaming_scorer(0.01), tau[:300], q[:300], ph[:300])
     # a template layout without a template: refused with a fix, not a silent raw score
     dt = VAEDetector(SPEC, hidden=8, latent=2, epochs=2).fit(
         make_windows(build_features(tau, q, ph, SPEC, template=fit_template(tau, q, ph, SPEC)),

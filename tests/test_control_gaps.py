@@ -5,11 +5,11 @@ next frame."""
 import math
 
 import numpy as np
+from _helpers import WalkingFrames
 
 from exohil.control import ControllerParams, SafetyParams, build_controller
-from exohil.control._testbed import TwoLinkLeg, gait_cycle
+from exohil.control._testbed import TwoLinkLeg
 from exohil.dynamics import SEAParams
-from exohil.runtime.interfaces import SensorFrame
 
 
 def _run(gap, *, predict=True, kind="stale", n_ticks=1000):
@@ -19,28 +19,15 @@ def _run(gap, *, predict=True, kind="stale", n_ticks=1000):
     params = ControllerParams(motor_damping=sea.damping_nms_per_rad,
                               safety=SafetyParams(predict_through_gaps=predict))
     ctl = build_controller("transparent", dyn, sea, params=params)
-    rng = np.random.default_rng(3)
-    t = (np.arange(n_ticks) + 1) * 1e-3
-    q = np.tile(gait_cycle(2 * np.pi * t / 1.1), (1, 2)) + rng.normal(0, 2e-5, (n_ticks, n))
-    tau = (6.0 * np.sin(2 * np.pi * 1.3 * t)[:, None] * np.linspace(0.5, 1.0, n)
-           + rng.normal(0, 0.02, (n_ticks, n)))
-    frame = SensorFrame.zeros(n)
-
-    def fill(k):
-        frame.t_s = t[k]
-        frame.q[:] = q[k]
-        frame.theta[:] = q[k] + tau[k] / sea.K
-        frame.tau_spring[:] = tau[k]
-        frame.valid = True
-
-    fill(0)
-    ctl.reset(frame)
+    w = WalkingFrames(n_ticks, n, sea.K)
+    t, q, frame = w.t, w.q, w.frame
+    ctl.reset(w.fill(0))
     u = np.zeros(n)
     U = np.zeros((n_ticks, n))
     QH = np.zeros((n_ticks, n))
     k0 = 600
     for k in range(1, n_ticks):
-        fill(k)
+        w.fill(k)
         if k0 <= k < k0 + gap:
             if kind == "stale":
                 frame.t_s = t[k0 - 1]
@@ -50,24 +37,40 @@ def _run(gap, *, predict=True, kind="stale", n_ticks=1000):
         QH[k] = ctl.q_hat
         assert np.all(np.isfinite(u))
     d = np.abs(np.diff(U, axis=0)).max(axis=1)
-    ctl.q_hat_log = QH
-    return ctl, q, d[300:k0 - 1].max(), d[k0 + gap - 1:k0 + gap + 40].max()
+    return ctl, q, QH, d[300:k0 - 1].max(), d[k0 + gap - 1:k0 + gap + 40].max()
 
 
 def test_short_stale_gap_resumes_without_a_jump():
-    ctl, _, normal, after = _run(8)
+    ctl, _, _, normal, after = _run(8)
     assert ctl.fault == 0                       # 8 ms is below the 10 ms stale timeout
     assert after <= 2.0 * normal, (after, normal)
     # without the prediction the first fresh frame carries the whole gap
-    _, _, normal0, after0 = _run(8, predict=False)
+    _, _, _, normal0, after0 = _run(8, predict=False)
     assert after0 > 10.0 * normal0, (after0, normal0)
 
 
 def test_invalid_frames_then_a_long_gap_restart_the_estimators():
-    ctl, q, _, _ = _run(40, kind="invalid")
+    ctl, q, q_hat, _, _ = _run(40, kind="invalid")
     assert ctl.fault != 0                       # latched: transparent fallback
     # 40 ms > the prediction bound (10 ms): at the first fresh frame the estimators restart
     # from it (a 40 ms extrapolation would be off by the gap's motion)
     k = 640
-    np.testing.assert_allclose(ctl.q_hat_log[k], q[k], atol=1e-3)
+    np.testing.assert_allclose(q_hat[k], q[k], atol=1e-3)
     assert np.max(np.abs(q[k] - q[600])) > 0.01      # the joints did move in the gap
+
+
+def test_the_reset_frame_is_not_a_gap():
+    """The first step repeats the frame of reset() (a 'stale' tick): nothing to predict
+    from yet, so the run equals one without gap prediction, tick for tick."""
+    dyn = TwoLinkLeg(legs=2)
+    sea = SEAParams()
+    U = []
+    for predict in (True, False):
+        params = ControllerParams(motor_damping=sea.damping_nms_per_rad,
+                                  safety=SafetyParams(predict_through_gaps=predict))
+        ctl = build_controller("transparent", dyn, sea, params=params)
+        w = WalkingFrames(300, dyn.n, sea.K)
+        ctl.reset(w.fill(0))
+        u = np.zeros(dyn.n)
+        U.append(np.array([ctl.step(w.fill(k), 1e-3, u).copy() for k in range(300)]))
+    np.testing.assert_array_equal(U[0], U[1])

@@ -7,22 +7,13 @@ import math
 
 import numpy as np
 import pytest
+from _helpers import WalkingFrames
 
 from exohil.control import ControllerParams, build_controller
-from exohil.control._testbed import TwoLinkLeg, gait_cycle
+from exohil.control._testbed import TwoLinkLeg
 from exohil.dynamics import SEAParams
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import SensorFrame
 from exohil.sim.baseline_control import TransparentController
-
-
-def _frames(n_ticks, n, seed=3):
-    rng = np.random.default_rng(seed)
-    t = (np.arange(n_ticks) + 1) * 1e-3
-    q = np.tile(gait_cycle(2 * np.pi * t / 1.1), (1, n // 2)) + rng.normal(0, 2e-5, (n_ticks, n))
-    tau = (6.0 * np.sin(2 * np.pi * 1.3 * t)[:, None] * np.linspace(0.5, 1.0, n)
-           + rng.normal(0, 0.02, (n_ticks, n)))
-    return t, q, tau
 
 
 def test_torque_loop_equals_the_baseline_controller():
@@ -43,23 +34,14 @@ def test_torque_loop_equals_the_baseline_controller():
 
     base = TransparentController(sea, joints, joints, exo_gravity=lambda q, out: dyn.g(q, out=out),
                                  exo_inverse_dynamics=exo_id)
-    t, q, tau = _frames(1500, n)
-    frame = SensorFrame.zeros(n)
-
-    def fill(k):
-        frame.t_s = t[k]
-        frame.q[:] = q[k]
-        frame.theta[:] = q[k] + tau[k] / sea.K
-        frame.tau_spring[:] = tau[k]
-        frame.valid = True
-
-    fill(0)
+    w = WalkingFrames(1500, n, sea.K)
+    frame = w.fill(0)
     ctl.reset(frame)
     base.reset(frame)
     u1, u2 = np.zeros(n), np.zeros(n)
     U1, U2 = [], []
-    for k in range(1, len(t)):
-        fill(k)
+    for k in range(1, len(w.t)):
+        w.fill(k)
         U1.append(ctl.step(frame, 1e-3, u1).copy())
         U2.append(base.step(frame, 1e-3, u2).copy())
     U1, U2 = np.array(U1)[300:], np.array(U2)[300:]   # after the 0.2 s start-up ramp

@@ -157,12 +157,9 @@ def control_fallback(cohort: Path | None = typer.Option(None, "--cohort",
                      json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Fault fallback on the simulator: normative walking, one NaN knee reading, then the
     latched transparent mode; cuff torque against motors off and the transparent baseline."""
-    from exohil.control import ControllerParams
-    from exohil.control._simstudy import fault_fallback
-    from exohil.dynamics import SEAParams
+    from exohil.control._simstudy import fault_fallback, simulator_params
 
-    kw = {} if law is None else {"transparent_law": law}
-    params = ControllerParams.simulator(motor_damping=SEAParams().damping_nms_per_rad, **kw)
+    params = simulator_params(**({} if law is None else {"transparent_law": law}))
     res = fault_fallback(_cohort(cohort), wearer, seconds=seconds, fault_at_s=fault_at,
                          seed=seed, params=params)
     a, off, tr = res["after_fault"], res["motors_off"], res["transparent_baseline"]

@@ -245,7 +245,7 @@ class ImpedanceController(Controller):
         self._ramp_t = 0.0
         self._t_last = -math.inf
         self._stale_t = 0.0
-        self._gap_s = 0.0
+        self._gap_s = -1.0   # < 0: no usable frame since reset, nothing to predict
         self._reseed = False
         self._started = False
         self._w_dt = -1.0
@@ -376,7 +376,7 @@ class ImpedanceController(Controller):
         self._ramp_t = 0.0
         self._t_last = frame.t_s if math.isfinite(frame.t_s) else -math.inf
         self._stale_t = 0.0
-        self._gap_s = 0.0
+        self._gap_s = -1.0   # < 0: no usable frame since reset, nothing to predict
         self._reseed = False
         self._started = True
 
@@ -412,7 +412,9 @@ class ImpedanceController(Controller):
         self._pending = True
         self._P[K.P_TR_STARTED] = 0.0
         s = self.params.safety
-        if predict and s.predict_through_gaps and dt == dt and 0.0 < dt < 1.0:
+        # (not before the first usable frame after reset: the reset frame itself comes back
+        # as "stale" on the first tick, and the estimators were just initialised from it)
+        if predict and s.predict_through_gaps and self._gap_s >= 0.0 and 0.0 < dt < 1.0:
             self._gap_s += dt
             if self._gap_s <= s.stale_timeout_s:
                 kf = self.kf

@@ -290,7 +290,8 @@ def transparent_loop(M, C, g, q, theta, tau_s, V, W, P, dt):  # noqa: N803
     of this tick's DOB evaluation) and the same estimators: filtered finite differences
     (coefficients ``P_TR_AV`` velocity, ``P_TR_AA`` acceleration) of the measured ``q``,
     ``theta`` and of ``e`` with the previous tick's ``tau_d``. Called every tick in every
-    mode, so the filters are warm when a fault switches to transparent mode.
+    mode, so the filters are warm when a fault switches to transparent mode (the command
+    itself only while transparent mode is active, ``P[P_ACTIVE_TR]``).
     """
     n = q.shape[0]
     pq, pt, pe = W[W_TPQ], W[W_TPT], W[W_TPE]
@@ -325,6 +326,8 @@ def transparent_loop(M, C, g, q, theta, tau_s, V, W, P, dt):  # noqa: N803
     _dot_mv(C, vq, t1)
     for i in range(n):
         taud[i] = (taud[i] + t1[i]) + g[i]
+    if P[P_ACTIVE_TR] == 0.0:
+        return          # filters and tau_d stay current; the command only when it is used
     om, ze, D = P[P_TR_OMEGA], P[P_TR_ZETA], P[P_DAMP]
     for i in range(n):
         kp = Bv[i] * om * om * kinv[i]

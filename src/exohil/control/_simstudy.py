@@ -35,6 +35,17 @@ def default_cohort():
     return generate_cohort(1, 7, trials_per_task=2, cycles_per_trial=5)
 
 
+def simulator_params(sea=None, params: ControllerParams | None = None,
+                     **kw) -> ControllerParams:
+    """``params``, or the gains :func:`exohil.sim.simulate` uses by default: the
+    :meth:`ControllerParams.simulator` preset with the SEA's motor damping compensated
+    (``**kw`` replace preset fields)."""
+    if params is not None:
+        return dataclasses.replace(params, **kw) if kw else params
+    sea = _sea(None) if sea is None else sea
+    return ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
+
+
 def _sea(B: float | None):
     from exohil.dynamics import SEAParams
     return SEAParams() if B is None else SEAParams(inertia_kgm2=float(B))
@@ -104,8 +115,7 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
              else [(None, _sea(B)) for B in Bs])
     rows = []
     for name, sea in cases:
-        base = params if params is not None else ControllerParams.simulator(
-            motor_damping=sea.damping_nms_per_rad)
+        base = simulator_params(sea, params)
         if gains == "actuator":
             base = ControllerParams.for_actuator(sea, base)
         tr = transparency(dataset, seconds=seconds, seed=seed, sea=sea)
@@ -147,8 +157,7 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
         raise ParameterError(f"need 0 < fault_at_s and fault_at_s + settle_s < seconds, got "
                              f"{fault_at_s}, {settle_s}, {seconds}")
     sea = kw.pop("sea", None) or _sea(None)
-    p = params if params is not None else ControllerParams.simulator(
-        motor_damping=sea.damping_nms_per_rad)
+    p = simulator_params(sea, params)
     from exohil.data import JOINTS
     act = tuple(kw.pop("actuated", ("knee_l", "knee_r")))
     bad = JOINTS.index(act[0])        # the plant's frames are in JOINTS order
@@ -166,7 +175,9 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
                        control_params=p if mode == "normative" else None,
                        score_fn=inject if mode == "normative" else None, actuated=act,
                        **kw)
-        assert tuple(log.joints) == tuple(JOINTS)
+        if tuple(log.joints) != tuple(JOINTS):     # the NaN went into JOINTS order
+            raise ParameterError(f"fault_fallback expects frames in {JOINTS} order, the "
+                                 f"plant has {log.joints}")
         c = [log.joints.index(j) for j in act]
         k = log.t >= fault_at_s + settle_s
         u = log.u[:, c]
@@ -213,8 +224,7 @@ def per_wearer(dataset, wearers: Sequence[int] | None = None, *, seconds: float 
     if bad:
         raise ParameterError(f"wearer indices {bad} outside 0..{n_all - 1} of this cohort")
     sea = _sea(None) if sea is None else sea
-    p = params if params is not None else ControllerParams.simulator(
-        motor_damping=sea.damping_nms_per_rad)
+    p = simulator_params(sea, params)
     rows = []
     for w in wearers:
         m = closed_loop(dataset, w, seconds=seconds, seed=seed, sea=sea, params=p, **kw)
@@ -376,8 +386,7 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     from exohil.dynamics import SEAParams
     from exohil.sim import simulate
     sea = SEAParams()
-    p0 = params if params is not None else ControllerParams.simulator(
-        motor_damping=sea.damping_nms_per_rad)
+    p0 = simulator_params(sea, params)
 
     from exohil.data import JOINTS
     template = TemplateScore([JOINTS.index(j) for j in ("knee_l", "knee_r")])
@@ -445,11 +454,9 @@ def sim_hold_at_weight(dataset, w: float, wearer=0, *, seconds: float = 16.0,
     detector). Returns ``z`` RMS / max (rad/s, knees, true state) before, during and after
     the hold, the mean ``w`` while held, saturated ticks and faults."""
     from exohil.control._weighting import WeightParams
-    from exohil.dynamics import SEAParams
     from exohil.errors import ParameterError
     from exohil.sim import simulate
-    p = params if params is not None else ControllerParams.simulator(
-        motor_damping=SEAParams().damping_nms_per_rad)
+    p = simulator_params(None, params)
     wp: WeightParams = p.weight
     if not (isinstance(w, (int, float)) and math.isfinite(w) and 0 < w <= wp.w_nominal):
         raise ParameterError(f"sim_hold_at_weight: w must be in (0, {wp.w_nominal:.3f}] (the "
