@@ -212,6 +212,12 @@ def test_cli_simulate_normative_json_and_figure(cohort, tmp_path):
     assert png.is_file() and d["stand_in_score"] is True and d["plant"] == "sim"
     assert d["hold_s"][0] < d["hold_s"][1] <= 9.0
     assert d["severity"] == "medium" and "w_back_s_after_end" in d
+    # the residual by segment: z RMS there is the run's own z RMS (same ticks), and the
+    # residual (N*m) is w C_d z with w <= w_nominal (C_d = 15 per knee in the preset)
+    seg = d["segments"]
+    assert set(seg) == {"normal", "hold", "hold_w_low", "after"}
+    assert seg["hold"]["z_rms"] == pytest.approx(d["z_rms_hold"], rel=1e-12)
+    assert 0 < seg["hold"]["residual_rms_nm"] <= 2.0 * 15.0 * seg["hold"]["z_rms"] + 1e-9
     res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--plant", "moon"])
     assert res.exit_code == 2
     res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--cohort", str(path),

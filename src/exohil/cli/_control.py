@@ -107,6 +107,9 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
                "z_rms_normal": float(np.sqrt(np.mean(log["z"][k_norm] ** 2))),
                "z_rms_hold": float(np.sqrt(np.mean(log["z"][k_hold] ** 2))),
                "severity": severity,
+               # the issue's impedance residual (w C_d z, N*m and / RMS tau_e) per segment:
+               # z in rad/s is that residual over the admittance w C_d
+               "segments": log.get("segments", {}),
                "faults": log["metrics"].get("faults", [])}
         res.update(_w_timing(t, log["w"], on, off, res["w_mean_normal"]))
         say(f"wrote {path}: w mean {res['w_mean_normal']:.2f} before, min "

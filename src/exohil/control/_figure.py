@@ -14,13 +14,17 @@ def plot_impedance_figure(log: dict, out, *, stand_in: bool = True,
     """Save a 3-panel figure (calibrated score, w(s), z) to ``out`` (PNG); returns the path.
 
     ``log``: ``t`` (N,), ``score_cal`` (N,), ``w`` (N,), ``z`` (N, k), optional ``hold``
-    (onset, end) and ``z_labels`` (k names)."""
+    (onset, end), ``z_labels`` (k names) and ``residual`` (N, k): the impedance residual
+    ``w C_d z`` in N*m, drawn as a fourth panel when given (``z`` is that residual over the
+    admittance ``w C_d``, so a lower ``w`` shows the same torque error as a larger ``z``)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = log["t"]
-    fig, ax = plt.subplots(3, 1, figsize=(7.5, 6.5), sharex=True)
+    resid = log.get("residual")
+    n_ax = 3 if resid is None else 4
+    fig, ax = plt.subplots(n_ax, 1, figsize=(7.5, 6.5 if n_ax == 3 else 8.2), sharex=True)
     on, off = log.get("hold", (np.nan, np.nan))
     for a in ax:
         a.axvspan(on, off, color="0.9", label="holding conflict")
@@ -39,8 +43,23 @@ def plot_impedance_figure(log: dict, out, *, stand_in: bool = True,
     for i in range(log["z"].shape[1]):
         ax[2].plot(t, log["z"][:, i], lw=0.8, label=labels[i] if i < len(labels) else None)
     ax[2].set_ylabel("z (rad/s)")
-    ax[2].set_xlabel("time (s)")
     ax[2].legend(loc="upper right", fontsize=8)
+    if resid is not None:
+        for i in range(resid.shape[1]):
+            ax[3].plot(t, resid[:, i], lw=0.8)
+        ax[3].set_ylabel("w C_d z (N*m)\nimpedance residual")
+    # y range from t >= 1 s: the controller's start-up transient would flatten the traces
+    late = t >= min(1.0, 0.5 * float(t[-1]))
+    for a, x in ((ax[2], log["z"]), (ax[3] if resid is not None else None, resid)):
+        if a is None:
+            continue
+        xl = np.abs(np.asarray(x)[late])
+        xl = xl[np.isfinite(xl)]
+        if xl.size:
+            lim = 1.15 * float(xl.max())
+            if lim > 0:
+                a.set_ylim(-lim, lim)
+    ax[-1].set_xlabel("time (s)")
     ax[0].legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     out = Path(out)

@@ -248,6 +248,35 @@ def per_wearer(dataset, wearers: Sequence[int] | None = None, *, seconds: float 
     return {"seconds": float(seconds), "seed": int(seed), "rows": rows, "summary": summary}
 
 
+def _hold_segments(log, z: np.ndarray, wl: np.ndarray, cd: np.ndarray, act,
+                   bounds: dict) -> dict:
+    """Per segment of a holding run (``bounds``: name -> (t0, t1) or (t0, t1, tick mask)):
+    ``z`` RMS (rad/s) and the
+    issue's impedance residual ``w C_d z`` = ``C_d(t)(qd - qd_d) + K_d(t)(q - q_d) - tau_hat``
+    (the identity of eq. vectorz, true state) as an RMS in N*m and in % of the segment's
+    RMS(tau_e) (the cuff torque ``tau_int``, the torque the controller's observer estimates;
+    :func:`exohil.control.closed_loop_metrics` uses the same). ``z`` in rad/s is the residual
+    divided by the admittance ``w C_d``: when ``w`` falls, the same torque residual is a
+    larger ``z``."""
+    cd = np.broadcast_to(np.asarray(cd, float), (np.shape(log.q)[1],))[act]
+    resid = wl * cd[None, :] * z
+    tau_e = np.asarray(log.tau_int, float)[:, act]
+    out = {}
+    for name, (a, b, *extra) in bounds.items():
+        k = (log.t >= a) & (log.t < b)
+        if extra:                               # an additional tick mask
+            k &= extra[0]
+        if not k.any():
+            out[name] = {"z_rms": math.nan, "residual_rms_nm": math.nan,
+                         "tau_e_rms_nm": math.nan, "residual_ratio": math.nan, "ticks": 0}
+            continue
+        r, te = _rms(resid[k]), _rms(tau_e[k])
+        out[name] = {"z_rms": _rms(z[k]), "residual_rms_nm": r, "tau_e_rms_nm": te,
+                     "residual_ratio": r / te if te > 0 else math.nan,
+                     "ticks": int(np.count_nonzero(k))}
+    return out
+
+
 class DetectorScore:
     """``score_fn`` for :func:`exohil.sim.simulate` from a trained anomaly detector
     (:func:`exohil.learning.anomaly.load_detector`) through its
@@ -381,7 +410,10 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
 
     Returns a dict for :func:`exohil.control._figure.plot_impedance_figure`: ``t``,
     ``score_cal``, ``w``, ``z`` (N, n_actuated: ``qd - qd_r`` of eq. vectorz from the true
-    state), ``hold`` (onset, end), ``z_labels``, ``calibration``, ``stand_in``.
+    state), ``hold`` (onset, end), ``z_labels``, ``calibration``, ``stand_in``, and
+    ``residual`` (N, n_actuated: ``w C_d z`` in N*m, the issue's impedance residual) and
+    ``segments`` (normal from 3 s / hold / hold with ``w <= lambda_2`` / after:
+    :func:`_hold_segments`, ``z`` and the residual in N*m and in % of RMS(tau_e)).
     """
     from exohil.dynamics import SEAParams
     from exohil.sim import simulate
@@ -437,7 +469,15 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
          - log.tau_hat / (w * cd))[:, act]
     c = log.conflicts[0] if log.conflicts else {"onset_s": math.nan, "end_s": math.nan}
     s_cal = scaling.apply(np.nan_to_num(log.score, nan=0.0))
-    return {"t": log.t, "score_cal": s_cal, "w": log.w, "z": z,
+    on, off = float(c["onset_s"]), float(c["end_s"])
+    segments = _hold_segments(log, z, w, cd, act,
+                              {"normal": (3.0, on), "hold": (on, off),
+                               # the part of the hold with w at or below its midpoint lambda_2
+                               "hold_w_low": (on, off, log.w <= p.weight.lambda_2),
+                               "after": (off, float(log.t[-1]) + 1.0)}) \
+        if math.isfinite(on) else {}
+    return {"t": log.t, "score_cal": s_cal, "w": log.w, "z": z, "segments": segments,
+            "residual": w * np.broadcast_to(cd, (len(log.joints),))[act][None, :] * z,
             "hold": (float(c["onset_s"]), float(c["end_s"])),
             "z_labels": [f"z {log.joints[i]}" for i in act],
             "calibration": {"gain": scaling.gain, "offset": scaling.offset,
@@ -482,10 +522,13 @@ def sim_hold_at_weight(dataset, w: float, wearer=0, *, seconds: float = 16.0,
     wl = np.maximum(log.w, wp.w_floor)[:, None]
     z = ((log.qd - log.qd_d) + (kd / cd) * (log.q - log.q_d) - log.tau_hat / (wl * cd))[:, act]
     out = {"w_hold_target": float(w), "hold_s": [on, off]}
-    for name, (a, b) in {"normal": (2.0, on), "hold": (on, off),
-                         "after": (off, float(log.t[-1]) + 1.0)}.items():
+    bounds = {"normal": (2.0, on), "hold": (on, off), "after": (off, float(log.t[-1]) + 1.0)}
+    seg = _hold_segments(log, z, wl, cd, act, bounds)
+    for name, (a, b) in bounds.items():
         k = (log.t >= a) & (log.t < b)
         out[f"z_rms_{name}"] = _rms(z[k])
+        out[f"residual_rms_nm_{name}"] = seg[name]["residual_rms_nm"]
+        out[f"residual_ratio_{name}"] = seg[name]["residual_ratio"]
         out[f"z_max_{name}"] = float(np.max(np.abs(z[k]))) if np.any(k) else math.nan
         if name == "hold":
             out["w_mean_hold"] = float(np.mean(log.w[k]))

@@ -21,6 +21,7 @@ published squat and sit-to-stand kinematics); every caption says so.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -149,9 +150,26 @@ def _stage_impedance(ctx: Pipeline) -> dict:
             "w_min_hold": float(w[hold].min()) if hold.any() else None,
             "z_rms_normal": float(np.sqrt(np.mean(z[normal] ** 2))) if normal.any() else None,
             "z_rms_hold": float(np.sqrt(np.mean(z[hold] ** 2))) if hold.any() else None,
+            # the impedance residual w C_d z (N*m; % of RMS tau_e in the segment):
+            # z is it over the admittance w C_d, so z grows when w falls at the same error
+            **{f"residual_nm_rms_{k}": v["residual_rms_nm"]
+               for k, v in log.get("segments", {}).items()},
+            **{f"residual_ratio_{k}": v["residual_ratio"]
+               for k, v in log.get("segments", {}).items()},
             "calibration": log["calibration"],
-            "figures": {"Fig. 12 analogue: calibrated anomaly score, impedance scaling w(s) "
-                        "and impedance vector z through a holding conflict (shaded).":
+            "tables": [{"header": ["segment", "z RMS (rad/s)", "w C_d z RMS (N*m)",
+                                   "RMS tau_e (N*m)", "residual / RMS tau_e", "ticks"],
+                        "rows": [[k, _r3(v["z_rms"]), _r3(v["residual_rms_nm"]),
+                                  _r3(v["tau_e_rms_nm"]), _r3(v["residual_ratio"]),
+                                  v["ticks"]]
+                                 for k, v in log.get("segments", {}).items()],
+                        "caption": "The impedance residual by segment (normal walking from "
+                                   "3 s, the hold, the part of the hold with w <= 1, after): "
+                                   "z is the residual over the admittance w C_d, so a lower "
+                                   "w shows the same torque error as a larger z."}],
+            "figures": {"Fig. 12 analogue: calibrated anomaly score, impedance scaling w(s), "
+                        "impedance vector z and the impedance residual w C_d z through a "
+                        "holding conflict (shaded).":
                         _rel(ctx, fig)},
             "paragraphs": [
                 "Normative walking of wearer 0 on the simulator; a deliberate holding "
@@ -165,6 +183,10 @@ def _stage_impedance(ctx: Pipeline) -> dict:
                    "because the detector does not score it above the normal 99 % quantile "
                    f"(median / quantile = {_ratio_text(log['calibration'])}), so 3x "
                    "that quantile maps to w = 1.")]}
+
+
+def _r3(x):
+    return None if x is None or not math.isfinite(x) else round(float(x), 3)
 
 
 def _ratio_text(calibration: dict) -> str:
