@@ -186,7 +186,7 @@ def _stage_impedance(ctx: Pipeline) -> dict:
 
 
 def _r3(x):
-    return None if x is None or not math.isfinite(x) else round(float(x), 3)
+    return "-" if x is None or not math.isfinite(x) else round(float(x), 3)
 
 
 def _ratio_text(calibration: dict) -> str:
