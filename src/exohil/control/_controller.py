@@ -24,6 +24,7 @@ from exohil.control import _kernels as K
 from exohil.control._filters import KinematicKalman
 from exohil.control._observer import DisturbanceObserver
 from exohil.control._params import MODES, ControllerParams, SEASpec, sea_spec
+from exohil.control._sea_estimator import SEAKalman
 from exohil.control._references import ConstantReference, CycleReference, Reference
 from exohil.control._weighting import weight_scalar
 from exohil.dynamics import Dynamics
@@ -198,6 +199,10 @@ class ImpedanceController(Controller):
         self._L = float(p.latency_s)
         self._ql, self._vl = W[K.W_QL], W[K.W_VL]
         self.dob = DisturbanceObserver(dynamics, beta=p.beta, gain=p.dob_gain)
+        # opt-in SEA-model estimator of the law's angle / velocity at the SEA joints
+        self.sea_kf = None
+        if p.velocity_estimator == "sea_model":
+            self.sea_kf = self._build_sea_estimator(p, act, dt, res_q)
         # buffers
         self._ref = np.zeros((3, n))
         self.q_d, self.qd_d, self.qdd_d = self._ref[0], self._ref[1], self._ref[2]
@@ -250,6 +255,28 @@ class ImpedanceController(Controller):
         self._started = False
         self._w_dt = -1.0
         self._w_a = 1.0
+
+    def _build_sea_estimator(self, p: ControllerParams, act: np.ndarray, dt: float,
+                             res_q: float) -> SEAKalman:
+        """:class:`SEAKalman` over the actuated joints (``velocity_estimator="sea_model"``):
+        ``M_j`` = ``sea_joint_inertia_kgm2`` or the model's diagonal at ``q = 0`` (clipped to
+        the range), the SEA's K, B, envelope, ``D = motor_damping``, horizon ``latency_s``."""
+        idx = np.flatnonzero(act).astype(np.int64)
+        if p.sea_joint_inertia_kgm2 is None:
+            q0 = np.clip(np.zeros(self.n), self.q_min, self.q_max)
+            Mj = np.diag(np.asarray(self.dyn.M(q0), dtype=float))[idx]
+        else:
+            Mj = p.diag("sea_joint_inertia_kgm2", self.n)[idx]
+        f = SEAKalman(idx.size, dt, inertia_kgm2=Mj, K=self.sea.K[idx], B=self.sea.B[idx],
+                      D=p.motor_damping, resolution_q_rad=res_q,
+                      resolution_theta_rad=p.deflection_resolution_rad,
+                      noise_counts=p.sea_noise_counts, d_psd=p.sea_d_psd,
+                      motor_psd=p.sea_motor_psd, joint_psd=p.sea_joint_psd,
+                      delay_ticks=int(p.sea_delay_ticks), horizon_s=self._L,
+                      torque_limit=self.sea.torque_limit[idx],
+                      speed_limit=self.sea.speed_limit[idx], envelope=p.sea_envelope)
+        f.idx = idx
+        return f
 
     # bumpless-transfer state lives in the compiled law's scalars
     @property
@@ -361,6 +388,10 @@ class ImpedanceController(Controller):
         m[2 * self.n:] = self._defl
         self.kf.reset(m)
         self.dob.reset(q0, self.qd_hat)
+        if self.sea_kf is not None:
+            th = np.asarray(frame.theta, dtype=float)
+            ix = self.sea_kf.idx
+            self.sea_kf.reset(q0[ix], th[ix] if ok and np.all(np.isfinite(th)) else q0[ix])
         W = self._W
         for row in (K.W_DMXF, K.W_DMV, K.W_DUXF, K.W_DUV, K.W_DDLP):
             W[row] = 0.0
@@ -391,6 +422,10 @@ class ImpedanceController(Controller):
         m[2 * n:] = self._defl
         self.kf.reset(m)
         self.dob.reset(q, self.qd_hat)
+        if self.sea_kf is not None:
+            ix = self.sea_kf.idx
+            # theta from the deflection (the frame's theta is not checked for finiteness)
+            self.sea_kf.reset(q[ix], q[ix] + self._defl[ix])
         self._tau_last[:] = tau_s
         self._reseed = False
 
@@ -421,6 +456,8 @@ class ImpedanceController(Controller):
                 if dt != kf._dt:
                     kf._set_dt(dt)
                 K.kalman_predict(kf._F, kf._X, kf._Xp)
+                if self.sea_kf is not None:
+                    self.sea_kf.predict()
                 # the observer integrates on with the predicted state and the last usable
                 # spring torque (else its state lags the gap and tau_hat jumps after it)
                 self.dob.step(self._q_dob, self._qd_dob, self._tau_last, dt)
@@ -437,6 +474,10 @@ class ImpedanceController(Controller):
         """Motor torques (n,) into ``out``; always finite and within the torque limit."""
         if not self._started:
             self.reset(frame)
+        sk = self.sea_kf
+        if sk is not None:
+            # the command emitted on the previous tick is the one applied since
+            K.sea_push_command(sk.ring, self._u_last, sk.idx)
         # ---- 1. frame checks
         if not (dt == dt and 0.0 < dt < 1.0):
             self._fault(FAULT_INVALID)
@@ -476,6 +517,12 @@ class ImpedanceController(Controller):
             self._reseed_estimators(q, tau_s)
         code = K.estimate(q, theta, tau_s, kf._X, kf._Xp, kf._F, kf._k, self._meas,
                           self._V, self._W, P)
+        if code >= 0 and sk is not None:   # (estimate checked theta's finiteness)
+            if dt != sk._dt:
+                sk._set_dt(dt)
+            code = K.sea_estimate(sk.Phi, sk.Gam, sk.gain, sk.PhiF, sk.GamF, sk.X, sk.Xl,
+                                  sk._Xp, sk.ring, sk.env, q, theta, sk.idx, sk.n_full,
+                                  self._V, self._W, P)
         if code < 0:
             self._fault(FAULT_INVALID)
             return self._hold(out, dt, True)

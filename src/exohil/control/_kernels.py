@@ -511,3 +511,135 @@ def law_step(M, C, g, th, X, ref, MB, V, W, P, dt, out):  # noqa: N803
         ulast[i] = u[i]
         out[i] = u[i]
     return 0
+
+
+# ---------------------------------------------------------------- SEA-model estimator
+# (exohil.control._sea_estimator.SEAKalman; ControllerParams(velocity_estimator="sea_model"))
+# Per SEA joint c: state X[c] = [q, qd, theta, theta_dot, d] (5,), transition Phi[c] (5, 5)
+# and input column Gam[c] (5,) of one tick, the same for the fraction of a tick at the end
+# of the latency prediction (PhiF, GamF), steady-state gain Kg[c] (5, 2) for the
+# measurements [q, theta]. ``ring`` (m + 1, ns): the commands of the last m + 1 ticks,
+# newest first. ``env`` (3, ns): torque limit, speed limit (no-load speed), flag (1 = model
+# the torque-speed envelope).
+
+SEA_NX = 5
+
+
+@jit
+def _sea_envelope(u, thd, umax, wmax, on):
+    """The command the actuator can deliver: ``|u| <= umax`` and, in the direction of
+    motion, ``|u| <= umax (1 - |theta_dot| / wmax)`` (the plant's linear envelope)."""
+    if on == 0.0:
+        return u
+    if u > umax:
+        u = umax
+    elif u < -umax:
+        u = -umax
+    if u * thd > 0.0:
+        lim = umax * max(0.0, 1.0 - abs(thd) / wmax)
+        if abs(u) > lim:
+            u = math.copysign(lim, u)
+    return u
+
+
+@jit
+def _sea_propagate(Phi, Gam, x, xp, u):  # noqa: N803
+    """``xp = Phi x + Gam u`` for one joint (5,)."""
+    for i in range(SEA_NX):
+        s = Gam[i] * u
+        for j in range(SEA_NX):
+            s += Phi[i, j] * x[j]
+        xp[i] = s
+
+
+@jit
+def sea_push_command(ring, u_last, idx):
+    """Shift the command ring one tick and put the last emitted command ``u_last[idx]``
+    (the torque applied since the previous tick) in front."""
+    m1 = ring.shape[0]
+    ns = ring.shape[1]
+    for c in range(ns):
+        for k in range(m1 - 1, 0, -1):
+            ring[k, c] = ring[k - 1, c]
+        ring[0, c] = u_last[idx[c]]
+
+
+@jit
+def sea_kalman_update(Phi, Gam, Kg, X, Xp, ring, env, q, theta, idx):  # noqa: N803
+    """One tick of the steady-state Kalman filter of the SEA model, in place.
+
+    The reading ``q[idx], theta[idx]`` is the state ``m = ring.shape[0] - 1`` ticks ago;
+    the command applied over the tick before it is ``ring[m]``:
+    ``Xp = Phi X + Gam env(ring[m])``, ``X = Xp + Kg ([q, theta] - [Xp_q, Xp_theta])``.
+    """
+    m = ring.shape[0] - 1
+    ns = X.shape[0]
+    for c in range(ns):
+        x, xp = X[c], Xp[c]
+        u = _sea_envelope(ring[m, c], x[3], env[0, c], env[1, c], env[2, c])
+        _sea_propagate(Phi[c], Gam[c], x, xp, u)
+        e0 = q[idx[c]] - xp[0]
+        e1 = theta[idx[c]] - xp[2]
+        for i in range(SEA_NX):
+            x[i] = xp[i] + Kg[c, i, 0] * e0 + Kg[c, i, 1] * e1
+
+
+@jit
+def sea_kalman_predict(Phi, Gam, X, Xp, ring, env):  # noqa: N803
+    """A tick without a measurement: ``X = Phi X + Gam env(ring[m])`` in place."""
+    m = ring.shape[0] - 1
+    ns = X.shape[0]
+    for c in range(ns):
+        x, xp = X[c], Xp[c]
+        u = _sea_envelope(ring[m, c], x[3], env[0, c], env[1, c], env[2, c])
+        _sea_propagate(Phi[c], Gam[c], x, xp, u)
+        for i in range(SEA_NX):
+            x[i] = xp[i]
+
+
+@jit
+def sea_latency_predict(Phi, Gam, PhiF, GamF, X, Xl, Xp, ring, env, n_full):  # noqa: N803
+    """The state at the end of the latency horizon into ``Xl``: ``n_full`` whole ticks with
+    the commands applied since the reading (``ring[n_full - 1]`` ... ``ring[0]``), then the
+    fraction of a tick (``PhiF, GamF``) with the newest command ``ring[0]``."""
+    ns = X.shape[0]
+    for c in range(ns):
+        xl, xp = Xl[c], Xp[c]
+        for i in range(SEA_NX):
+            xl[i] = X[c, i]
+        for k in range(n_full - 1, -1, -1):
+            u = _sea_envelope(ring[k, c], xl[3], env[0, c], env[1, c], env[2, c])
+            _sea_propagate(Phi[c], Gam[c], xl, xp, u)
+            for i in range(SEA_NX):
+                xl[i] = xp[i]
+        u = _sea_envelope(ring[0, c], xl[3], env[0, c], env[1, c], env[2, c])
+        _sea_propagate(PhiF[c], GamF[c], xl, xp, u)
+        for i in range(SEA_NX):
+            xl[i] = xp[i]
+
+
+@jit
+def sea_estimate(Phi, Gam, Kg, PhiF, GamF, X, Xl, Xp, ring, env, q, theta, idx, n_full,
+                 V, W, P):  # noqa: N803
+    """The controller's tick with ``velocity_estimator="sea_model"`` (after
+    :func:`estimate`): the SEA-model filter, its latency prediction into the law's angle and
+    velocity ``W[W_QL], W[W_VL]`` at the SEA joints ``idx`` (the other joints keep the
+    kinematic filter's), then the speed / range checks of :func:`estimate` again on the
+    result. Returns the fault bits (8 speed, 4 angle)."""
+    sea_kalman_update(Phi, Gam, Kg, X, Xp, ring, env, q, theta, idx)
+    sea_latency_predict(Phi, Gam, PhiF, GamF, X, Xl, Xp, ring, env, n_full)
+    ql, vl = W[W_QL], W[W_VL]
+    for c in range(X.shape[0]):
+        ql[idx[c]] = Xl[c, 0]
+        vl[idx[c]] = Xl[c, 1]
+    n = ql.shape[0]
+    bits = 0
+    lim = P[P_QDLIM]
+    for i in range(n):
+        if abs(vl[i]) > lim:
+            bits |= 8
+    lo, hi = V[V_QLO], V[V_QHI]
+    for i in range(n):
+        if ql[i] < lo[i] or ql[i] > hi[i]:
+            bits |= 4
+    return bits

@@ -326,6 +326,37 @@ class ControllerParams:
     motor_damping : float
         Motor-side viscous damping D (N*m*s/rad) compensated by ``+ D theta_dot_hat``
         (0 = none, the paper's dynSEA has no D).
+    velocity_estimator : {"kinematic", "sea_model"}
+        Source of the law's joint angle and velocity at the SEA joints. ``"kinematic"``
+        (the default, every preset): the joint encoder's constant-acceleration Kalman filter
+        (``jerk_psd``), predicted over ``latency_s``. ``"sea_model"`` (opt-in): the Kalman
+        filter of the two-mass SEA model with the motor command as known input and both
+        encoders as measurements (:class:`exohil.control._sea_estimator.SEAKalman`),
+        predicted over ``latency_s`` with the commands applied since the reading. Joints
+        without an SEA, the DOB's velocity and eq. uf's deflection rate keep the kinematic
+        filters. Measured in docs/control.md ("SEA-model velocity estimator").
+    sea_joint_inertia_kgm2 : float, tuple or None
+        ``M_j`` of the SEA model (kg*m^2): a constant per joint. None = the diagonal of the
+        controller's own ``M(q)`` at ``q = 0`` (clipped to the joint range): for the exo's
+        links alone (0.026 at the knee) the filter attributes the wearer's limb inertia to
+        ``d`` and its velocity error was 2.5x the kinematic filter's. Default 0.8, tuned
+        in closed loop on wearer 1 / seed 1 of the README cohort (the legs + exo model's
+        knee inertia is 0.34-0.53 kg*m^2 for wearers 0-1; a smaller ``M_j`` excites a 35-60
+        Hz oscillation, a larger one tends to the kinematic filter, docs/control.md).
+    sea_d_psd, sea_motor_psd, sea_joint_psd : float
+        Process-noise spectral densities of the SEA model: rate of the joint-side
+        disturbance ``d`` ((N*m/s)^2 s, > 0), motor-side and joint-side torque noise
+        ((N*m)^2 s, >= 0). With ``joint_psd = 0`` and ``d_psd = jerk_psd M_j^2`` the filter
+        is the kinematic filter's white-jerk model with the spring torque ``K(theta -
+        q) / M_j`` as a known acceleration input (the default: ``1e4 * 0.8^2 = 6400``).
+    sea_noise_counts : float
+        Encoder noise before quantisation assumed by the SEA model (counts RMS; the
+        simulator's sensor model has 0.3).
+    sea_delay_ticks : int
+        Age of a sensor reading in ticks (the bus latency; the simulator's is 1).
+    sea_envelope : bool
+        The SEA model limits the command it propagates like the actuator's torque-speed
+        envelope (the SEA's torque limit and no-load speed) at its estimated rotor speed.
     safety : SafetyParams
     """
 
@@ -365,6 +396,14 @@ class ControllerParams:
     qdd_r_rate_term: bool = True
     motor_damping: float = 0.0
     uf_highpass_rad_s: float = 0.0
+    velocity_estimator: str = "kinematic"
+    sea_joint_inertia_kgm2: float | tuple | None = 0.8
+    sea_d_psd: float = 6400.0
+    sea_motor_psd: float = 1e-4
+    sea_joint_psd: float = 0.0
+    sea_noise_counts: float = 0.3
+    sea_delay_ticks: int = 1
+    sea_envelope: bool = True
     safety: SafetyParams = field(default_factory=SafetyParams)
 
     def __post_init__(self):
@@ -397,6 +436,26 @@ class ControllerParams:
                                  f"{self.dob_gain!r}")
         if not (math.isfinite(self.latency_s) and 0 <= self.latency_s < 0.05):
             raise ParameterError(f"latency_s must be in [0, 0.05) s, got {self.latency_s}")
+        if self.velocity_estimator not in ("kinematic", "sea_model"):
+            raise ParameterError(f"velocity_estimator must be 'kinematic' or 'sea_model', "
+                                 f"got {self.velocity_estimator!r}")
+        if not (math.isfinite(self.sea_d_psd) and self.sea_d_psd > 0):
+            raise ParameterError(f"ControllerParams.sea_d_psd must be finite and > 0, got "
+                                 f"{self.sea_d_psd}")
+        for name in ("sea_motor_psd", "sea_joint_psd", "sea_noise_counts"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ParameterError(f"ControllerParams.{name} must be finite and >= 0, "
+                                     f"got {v}")
+        if self.sea_joint_inertia_kgm2 is not None:
+            a = np.asarray(self.sea_joint_inertia_kgm2, dtype=float)
+            if np.any(~np.isfinite(a)) or np.any(a <= 0):
+                raise ParameterError(f"ControllerParams.sea_joint_inertia_kgm2 must be > 0 "
+                                     f"or None, got {a}")
+        if not (isinstance(self.sea_delay_ticks, (int, np.integer))
+                and 0 <= self.sea_delay_ticks <= 50):
+            raise ParameterError(f"ControllerParams.sea_delay_ticks must be an integer in "
+                                 f"[0, 50], got {self.sea_delay_ticks!r}")
         if int(self.encoder_lines) < 1:
             raise ParameterError(f"encoder_lines must be >= 1, got {self.encoder_lines}")
 

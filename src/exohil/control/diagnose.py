@@ -183,6 +183,9 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
             "residual_pct": 100.0 * _rms(res_unsat) / den if res_unsat.size else math.nan,
             "excluded_fraction": float(np.mean(near[keep]))},
         "identity_error_nm": float(np.max(np.abs(ident[keep][:, act]))),
+        # the law's velocity against the true state (the same alignment as the terms)
+        "velocity_error_rms_rad_s": _rms((log.qd - vh)[keep][:, act]),
+        "velocity_estimator": ctrl.params.velocity_estimator,
     }
 
 
@@ -196,6 +199,9 @@ def format_diagnosis(d: dict) -> str:
         lines.append(f"{name:30s} {t['total_pct']:7.1f} "
                      + " ".join(f"{b:7.1f}" for b in t["bands_pct"]))
     u = d["unsaturated_view"]
+    if "velocity_error_rms_rad_s" in d:
+        lines.append(f"law's velocity ({d.get('velocity_estimator', '?')}): error RMS "
+                     f"{d['velocity_error_rms_rad_s']:.4f} rad/s against the true state")
     lines.append(f"clipped ticks {100 * d['clipped_tick_fraction']:.1f} %, undelivered command "
                  f"RMS {d['clip_rms_pct']:.1f} %; residual away from clipping "
                  f"{u['residual_pct']:.1f} % (excluding {100 * u['excluded_fraction']:.0f} % "
@@ -236,6 +242,19 @@ def main(argv=None) -> int:
     ap.add_argument("--hold-w", type=float, default=None,
                     help="instead: a holding conflict with w forced to this value while "
                          "held (oracle score), z before / during / after")
+    ap.add_argument("--velocity", choices=("kinematic", "sea_model"), default=None,
+                    help="ControllerParams.velocity_estimator (default the preset's, "
+                         "kinematic)")
+    ap.add_argument("--sea-inertia", type=float, default=None,
+                    help="ControllerParams.sea_joint_inertia_kgm2 (with --velocity sea_model)")
+    ap.add_argument("--sea-d-psd", type=float, default=None,
+                    help="ControllerParams.sea_d_psd (with --velocity sea_model)")
+    ap.add_argument("--no-sea-envelope", action="store_true",
+                    help="ControllerParams.sea_envelope=False (with --velocity sea_model)")
+    ap.add_argument("--cohort", default=None,
+                    help="a cohort file (exohil cohort generate); default: the documented "
+                         "1-wearer cohort")
+    ap.add_argument("--wearer", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     from exohil.control._params import ControllerParams
@@ -260,6 +279,14 @@ def main(argv=None) -> int:
         kw["scale_K_z_with_w"] = False
     if a.no_scale_kg:
         kw["scale_k_g_with_w"] = False
+    if a.velocity is not None:
+        kw["velocity_estimator"] = a.velocity
+    if a.sea_inertia is not None:
+        kw["sea_joint_inertia_kgm2"] = a.sea_inertia
+    if a.sea_d_psd is not None:
+        kw["sea_d_psd"] = a.sea_d_psd
+    if a.no_sea_envelope:
+        kw["sea_envelope"] = False
     p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
     gains = a.gains or ("actuator" if a.actuator is not None else "preset")
     if gains == "actuator":
@@ -271,8 +298,13 @@ def main(argv=None) -> int:
         print(json.dumps(sim_hold_at_weight(default_cohort(), a.hold_w, seed=a.seed,
                                             params=p)))
         return 0
-    d = residual_diagnosis(seconds=a.seconds, seed=a.seed, heel_strike_delay_s=a.heel_strike_delay,
-                           params=p, sea=sea, sensor_params=sensors)
+    ds = None
+    if a.cohort is not None:
+        from exohil.data import Dataset
+        ds = Dataset.load(a.cohort)
+    d = residual_diagnosis(ds, a.wearer, seconds=a.seconds, seed=a.seed,
+                           heel_strike_delay_s=a.heel_strike_delay, params=p, sea=sea,
+                           sensor_params=sensors)
     if a.json:
         print(json.dumps(d))
     else:
