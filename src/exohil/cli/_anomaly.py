@@ -78,6 +78,13 @@ def benchmark_anomaly(
                                   "the training wearers only (how the settings were chosen)."),
     folds: int = typer.Option(4, help="Folds of --validate."),
     window_s: float | None = typer.Option(None, "--window-s", help="Window length (s)."),
+    short_window_s: float | None = typer.Option(
+        None, "--short-window-s", help="Also measure the multi-scale variant: a second VAE "
+        "per input on windows of this length (s), fused with the 1 s one (variants."
+        "multiscale_*; the headline auc is unchanged)."),
+    held_out: int | None = typer.Option(
+        None, "--held-out", help="Held-out wearers of the benchmark (default 6; the cohort "
+        "is then drawn with n_train + N wearers, a different draw). Not with --validate."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines.
@@ -87,6 +94,7 @@ def benchmark_anomaly(
     """
     from dataclasses import replace
 
+    from exohil.errors import ParameterError
     from exohil.learning.anomaly_bench import (
         FULL,
         QUICK,
@@ -100,6 +108,13 @@ def benchmark_anomaly(
                   template=template)
     if window_s is not None:
         cfg = replace(cfg, window_s=window_s)
+    if short_window_s is not None:
+        cfg = replace(cfg, short_window_s=short_window_s)
+    if held_out is not None:
+        if validate:
+            raise ParameterError("--held-out sets the benchmark's held-out wearers; "
+                                 "--validate never uses them. Fix: drop one of the two")
+        cfg = replace(cfg, n_test=held_out)
     check_config(cfg)
     if validate:
         with progress_bar("validate anomaly", 2 * cfg.n_train + folds,

@@ -51,6 +51,7 @@ JSON (:func:`run_benchmark`)::
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -79,8 +80,11 @@ SCENARIOS = ("asynchronisation", "imbalance", "holding")
 SEVERITIES = ("low", "medium", "high")
 CALIBRATIONS = ("none", "wearer")
 
-__all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "QUICK", "FULL", "run_benchmark",
-           "run_validation", "train_from_source", "train_anomaly_model", "windows_of", "auc"]
+FUSIONS = ("max", "poe")
+
+__all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "FULL",
+           "run_benchmark", "run_validation", "train_from_source", "train_anomaly_model",
+           "windows_of", "auc", "log_z", "fuse_z", "max_over_short"]
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,10 @@ class BenchConfig:
     torque: str = "spring"
     calibration: str = "wearer"
     template: str = "torque"
+    #: multi-scale variant (``variants.multiscale_*``): a second VAE per input on windows of
+    #: this length (s), its score the max over the short windows inside a long one; None: off.
+    #: ``window_s - short_window_s`` must be a whole number of strides.
+    short_window_s: float | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -176,6 +184,117 @@ def auc(scores, labels) -> float:
     if ok.sum() < 2 or y[ok].all() or not y[ok].any():
         return float("nan")
     return float(roc_auc_score(y[ok], s[ok]))
+
+
+def log_z(scores, normal_scores) -> np.ndarray:
+    r"""A score relative to one wearer's normal scores, under a log-normal model of them.
+
+    .. math:: z = (\log s - m) / d, \quad m, d = \text{mean, SD of } \log c
+
+    with ``c`` the scores of that wearer's normal (calibration) windows. Unlike the ratio to
+    the median (the default calibration, :meth:`VAEDetector.calibrate_wearer`) it also
+    divides by the wearer's normal spread, so the z of two modalities (or two window
+    lengths) are on one scale and can be fused (:func:`fuse_z`). Not in the paper (an
+    evaluation variant, docs/anomaly.md). ``scores`` (n,) > 0 or NaN; ``normal_scores`` (m,),
+    at least 2 finite and positive. Returns (n,), NaN where ``scores`` is NaN.
+    """
+    c = np.asarray(normal_scores, dtype=np.float64)
+    c = c[np.isfinite(c) & (c > 0)]
+    if c.size < 2:
+        raise ParameterError(f"log_z needs at least 2 finite positive normal scores, "
+                             f"got {c.size}")
+    lc = np.log(c)
+    sd = float(np.std(lc))
+    if not sd > 0:
+        raise ParameterError("log_z: the normal scores are all equal (no spread)")
+    s = np.asarray(scores, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (np.log(s) - float(np.mean(lc))) / sd
+
+
+def fuse_z(zs, rule: str) -> np.ndarray:
+    r"""Fuse calibrated scores ``zs`` (sequence of (n,) arrays from :func:`log_z`).
+
+    ``"max"``: the largest z (an alarm when any part is unusual for this wearer);
+    ``"poe"`` (product of experts): the sum of the parts' log tail probabilities under the
+    standard normal, :math:`-\sum_m \log(1 - \Phi(z_m))`, i.e. the joint tail
+    probability if the parts were independent. Returns (n,)."""
+    if rule not in FUSIONS:
+        raise ParameterError(f"fusion rule must be one of {FUSIONS}, got {rule!r}")
+    z = np.asarray([np.asarray(v, dtype=np.float64) for v in zs])
+    if rule == "max":
+        return np.max(z, axis=0)
+    from scipy.stats import norm
+    return -np.sum(norm.logsf(z), axis=0)
+
+
+def max_over_short(short_scores, n_sub: int) -> np.ndarray:
+    """Multi-scale: each long window's score from the ``n_sub`` short windows inside it.
+
+    Short and long windows start together every stride (:func:`make_windows`), so long
+    window ``k`` holds short windows ``k .. k + n_sub - 1``, ``n_sub = (P_long - P_short) /
+    stride_blocks + 1``; ``short_scores`` (n_long + n_sub - 1,) of one recording -> (n_long,)
+    maxima (NaN if one of them is NaN: an invalid sample stays flagged)."""
+    s = np.asarray(short_scores, dtype=np.float64)
+    if s.size < n_sub:
+        return np.empty(0)
+    return np.lib.stride_tricks.sliding_window_view(s, n_sub).max(axis=1)
+
+
+def _short_spec(spec_both: WindowSpec, short_window_s: float) -> tuple[WindowSpec, int]:
+    """The multi-scale variant's short-window layout and its n_sub (checked)."""
+    from dataclasses import replace
+    short = replace(spec_both, window_s=float(short_window_s))
+    diff = spec_both.n_points - short.n_points
+    if diff <= 0 or diff % spec_both.stride_blocks:
+        raise ParameterError(f"short_window_s={short_window_s} must be shorter than "
+                             f"window_s={spec_both.window_s} by a whole number of strides "
+                             f"({spec_both.stride_s} s)")
+    return short, diff // spec_both.stride_blocks + 1
+
+
+def _per_wearer_z(s, wid, normal: dict) -> np.ndarray:
+    """:func:`log_z` of pooled scores ``s`` (n,), each against its wearer's ``normal[w]``."""
+    out = np.full(len(s), np.nan)
+    for w in np.unique(wid):
+        m = wid == w
+        out[m] = log_z(s[m], normal[w])
+    return out
+
+
+def _fusion_variants(err, cal_err, y, wid, spec_both: WindowSpec, short=None) -> dict:
+    """AUCs of the calibrated-fusion (and multi-scale) variants on pooled windows.
+
+    ``err``: {inputs: (n, C_inputs) channel errors of the pooled test windows}; ``cal_err``:
+    {inputs: {wearer: (m, C_inputs) channel errors of its calibration windows}}; ``y``,
+    ``wid`` (n,) labels and wearer of each window; ``short``: None, or ({inputs: (n,)
+    :func:`max_over_short` scores}, {inputs: {wearer: (m,) the same of its calibration
+    walk}}). Returns {variant: {input: AUC}}.
+    """
+    tau = np.array([c.startswith(("tau_", "dev_tau_")) for c in spec_both.channels])
+    zs = {inp: _per_wearer_z(e.mean(axis=1), wid,
+                             {w: c.mean(axis=1) for w, c in cal_err[inp].items()})
+          for inp, e in err.items()}
+    out = {"log_z": {inp: auc(z, y) for inp, z in zs.items()}}
+    eb, cb = err["both"], cal_err["both"]
+    part = {name: _per_wearer_z(eb[:, m].mean(axis=1), wid,
+                                {w: c[:, m].mean(axis=1) for w, c in cb.items()})
+            for name, m in (("torque", tau), ("encoder", ~tau))}
+    for rule in FUSIONS:
+        # the "both" VAE's reconstruction error split by modality, each calibrated, fused
+        out[f"modality_fusion_{rule}"] = {"both": auc(fuse_z(
+            [part["torque"], part["encoder"]], rule), y)}
+        # two single-input VAEs, each calibrated, fused
+        out[f"late_fusion_{rule}"] = {"both": auc(fuse_z([zs["torque"], zs["encoder"]],
+                                                         rule), y)}
+    if short is not None:
+        s_short, c_short = short
+        zsh = {inp: _per_wearer_z(s, wid, c_short[inp]) for inp, s in s_short.items()}
+        out["short_only"] = {inp: auc(z, y) for inp, z in zsh.items()}
+        for rule in FUSIONS:
+            out[f"multiscale_{rule}"] = {inp: auc(fuse_z([zs[inp], zsh[inp]], rule), y)
+                                         for inp in zsh}
+    return out
 
 
 def _machine() -> dict:
@@ -332,6 +451,17 @@ def check_config(cfg: BenchConfig) -> None:
     if cfg.calibration not in CALIBRATIONS:
         raise ParameterError(f"calibration must be one of {CALIBRATIONS}, "
                              f"got {cfg.calibration!r}")
+    if not (isinstance(cfg.n_train, int) and isinstance(cfg.n_test, int)
+            and cfg.n_train >= 1 and cfg.n_test >= 1):
+        raise ParameterError(f"n_train and n_test must be integers >= 1, got "
+                             f"{cfg.n_train!r}, {cfg.n_test!r}")
+    if cfg.short_window_s is not None:
+        if not (isinstance(cfg.short_window_s, (int, float))
+                and math.isfinite(cfg.short_window_s) and cfg.short_window_s > 0):
+            raise ParameterError(f"short_window_s must be a positive number of seconds or "
+                                 f"None, got {cfg.short_window_s!r}")
+        _short_spec(WindowSpec(cfg.window_s, cfg.stride_s, 1000.0, cfg.feature_rate_hz,
+                               template=cfg.template), cfg.short_window_s)
     if cfg.torque != "spring" and "transparent" in (cfg.mode, cfg.train_mode):
         raise ParameterError("the disturbance-observer torque (torque="
                              f"{cfg.torque!r}) is only logged in an impedance mode; the "
@@ -362,16 +492,20 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
 
     spec_both = WindowSpec(cfg.window_s, cfg.stride_s, source.sample_rate_hz,
                            cfg.feature_rate_hz, source.joints, "both", cfg.torque, cfg.template)
+    spec_short, n_sub = (None, 0) if cfg.short_window_s is None else _short_spec(
+        spec_both, cfg.short_window_s)
 
     # --- training windows (both layout; single inputs are channel subsets) -------------
     # with a phase template, each training recording is windowed with its own template
     t0 = time.perf_counter()
-    Xtr, walks = [], []
+    Xtr, walks, Xtr_short = [], [], []
     for w in train_w:
         for task in TASKS:
             rec = source.recording(w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
                                    seed=recording_seed("train", w, task, cfg.seed))
             Xtr.append(windows_of(rec, spec_both, template="self")[0])
+            if spec_short is not None:
+                Xtr_short.append(windows_of(rec, spec_short, template="self")[0])
             if task == "walking" and spec_both.template_channels:
                 walks.append(rec)
             adv(1)
@@ -385,16 +519,19 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     # the test mode, as the first seconds of a new wearer's session would give online; with
     # a phase template it also gives the wearer's template (calibrate_wearer_stream)
     t0 = time.perf_counter()
-    Xcal, tpl = {}, {}
+    Xcal, tpl, Xcal_short = {}, {}, {}
     for w in test_w:
         rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
                                seed=recording_seed("calibration", w, cfg.seed))
         tpl[w] = rec_template(rec, spec_both)
         Xcal[w] = windows_of(rec, spec_both, template=tpl[w])[0]
+        if spec_short is not None:                 # (the template has no window length)
+            Xcal_short[w] = windows_of(rec, spec_short, template=tpl[w])[0]
         adv(1)
     test = {}        # (scenario, severity) -> (X, y, trace, wearer of each window)
     test_pop = {}    # scenario -> medium windows with the population template instead
     kinds = {}       # scenario -> conflict kind drawn per held-out wearer (walking)
+    test_short = {}  # scenario -> [(wearer, short windows of one medium recording)]
     for sc in cfg.scenarios:
         for sev in cfg.severities:
             Xs, ys, ws = [], [], []
@@ -410,6 +547,9 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                     if sev == "medium" and pop_template is not None:
                         test_pop.setdefault(sc, []).append(
                             windows_of(rec, spec_both, template=pop_template)[0])
+                    if sev == "medium" and spec_short is not None:
+                        test_short.setdefault(sc, []).append(
+                            (w, windows_of(rec, spec_short, template=tpl[w])[0]))
                     Xs.append(X)
                     ys.append(y)
                     ws.append(np.full(len(y), w))
@@ -437,6 +577,17 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         base["iforest"][inputs] = IsolationForestDetector(
             spec, n_estimators=cfg.iforest_trees, seed=cfg.seed).fit(X)
         adv(1)
+    dets_short = {}
+    if spec_short is not None:
+        Xtr_short = np.concatenate(Xtr_short)
+        t0 = time.perf_counter()
+        for inputs in INPUTS:
+            dets_short[inputs] = VAEDetector(
+                spec_short.with_inputs(inputs), epochs=cfg.epochs, seed=cfg.seed,
+                **dict(cfg.extra.get("vae", {}))).fit(
+                Xtr_short[:, :, _channel_index(spec_short, inputs)])
+        train_s["short_windows"] = time.perf_counter() - t0
+        del Xtr_short
 
     def table():
         return {sc: {sev: {} for sev in cfg.severities} for sc in cfg.scenarios}
@@ -461,6 +612,9 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     base_cal = {b: table() for b in base}
     calibrated = cfg.calibration == "wearer"
     roc = {}
+    cal_err = {inputs: {w: dets[inputs].channel_errors(Xcal[w][:, :, ch[inputs]])
+                        for w in test_w} for inputs in INPUTS}
+    fusion = {}
     from sklearn.metrics import roc_curve
     for (sc, sev), (X, y, _, wid) in test.items():
         for inputs in INPUTS:
@@ -475,6 +629,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
             if sev == "medium":
                 # one wearer alone: the calibration (a positive factor) does not change it
                 auc_pw[sc][inputs] = [auc(s[wid == w], y[wid == w]) for w in test_w]
+                fusion.setdefault(sc, {})[inputs] = e
             sw = (e * cw[inputs]).mean(axis=1)
             if calibrated:
                 sw = sw / np.array([wmed[inputs][w] for w in wid])
@@ -503,6 +658,18 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
             base_raw["template_energy"][sc][sev]["torque"] = auc(se, y)
             base_cal["template_energy"][sc][sev]["torque"] = auc(
                 se / np.array([emed[w] for w in wid]), y)
+    short_fused = {}
+    for sc in cfg.scenarios:
+        short = None
+        if spec_short is not None:
+            short = ({inputs: np.concatenate([max_over_short(dets_short[inputs].score_samples(
+                Xs[:, :, _channel_index(spec_short, inputs)]), n_sub)
+                for _, Xs in test_short[sc]]) for inputs in INPUTS},
+                {inputs: {w: max_over_short(dets_short[inputs].score_samples(
+                    Xcal_short[w][:, :, _channel_index(spec_short, inputs)]), n_sub)
+                    for w in test_w} for inputs in INPUTS})
+        _, y, _, wid = test[sc, "medium"]
+        short_fused[sc] = _fusion_variants(fusion[sc], cal_err, y, wid, spec_both, short)
     auc_pop = None
     if test_pop:
         # what a saved model gives out of the box (no calibrate_wearer_stream): the training
@@ -547,7 +714,8 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                      "wearer_calibrated": medium(auc_cal),
                      "residual_weighted": medium(auc_w),
                      "wearer_calibrated_two_sided": medium(auc_2s),
-                     **({"population_template_uncalibrated": auc_pop} if auc_pop else {})},
+                     **({"population_template_uncalibrated": auc_pop} if auc_pop else {}),
+                     **_by_variant(short_fused)},
         "variants_by_severity": {"uncalibrated": auc_raw, "wearer_calibrated": auc_cal,
                                  "residual_weighted": auc_w,
                                  "wearer_calibrated_two_sided": auc_2s},
@@ -619,29 +787,41 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
     vae_kw = dict(cfg.extra.get("vae", {}))
     spec_both = WindowSpec(cfg.window_s, cfg.stride_s, source.sample_rate_hz,
                            cfg.feature_rate_hz, source.joints, "both", cfg.torque, cfg.template)
+    spec_short, n_sub = (None, 0) if cfg.short_window_s is None else _short_spec(
+        spec_both, cfg.short_window_s)
     train_w = list(range(cfg.n_train))
     Xtr, Xte, Xcal, kinds = {}, {}, {}, {}
+    Str, Ste, Scal = {}, {}, {}                    # the same in the short layout (variant)
     for w in train_w:
         # as in run_benchmark: training recordings with their own (in-sample) templates,
         # a scored wearer's conflict recordings with the template of its calibration walk
-        Xtr[w] = [windows_of(source.recording(
-            w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
-            seed=recording_seed("train", w, task, cfg.seed)), spec_both, template="self")[0]
-            for task in TASKS]
+        recs = [source.recording(w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
+                                 seed=recording_seed("train", w, task, cfg.seed))
+                for task in TASKS]
+        Xtr[w] = [windows_of(r, spec_both, template="self")[0] for r in recs]
+        if spec_short is not None:
+            Str[w] = [windows_of(r, spec_short, template="self")[0] for r in recs]
+        del recs
         adv(1)
         rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
                                seed=recording_seed("calibration", w, cfg.seed))
         tpl = rec_template(rec, spec_both)
         Xcal[w] = windows_of(rec, spec_both, template=tpl)[0]
+        if spec_short is not None:
+            Scal[w] = windows_of(rec, spec_short, template=tpl)[0]
         for sc in cfg.scenarios:
             rec = source.recording(w, "walking", conflict=sc, severity="medium",
                                    seconds=cfg.seconds_test, mode=cfg.mode,
                                    seed=recording_seed("test", w, "walking", sc, cfg.seed))
             Xte[w, sc] = windows_of(rec, spec_both, template=tpl)[:2]
+            if spec_short is not None:
+                Ste[w, sc] = windows_of(rec, spec_short, template=tpl)[0]
             kinds[w, sc] = _kind_of(rec)
         adv(1)
     groups = [list(g) for g in np.array_split(np.array(train_w), folds)]
     scores = {}                                   # (inputs, w, sc) -> (raw s, y, median)
+    errs, cal_errs = {}, {}                       # channel errors (fusion variants)
+    short_s, short_cal = {}, {}                   # max_over_short scores (multi-scale)
     for g in groups:
         fit_w = [w for w in train_w if w not in g]
         X = np.concatenate([x for w in fit_w for x in Xtr[w]])
@@ -650,10 +830,25 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
             det = VAEDetector(spec_both.with_inputs(inputs), epochs=cfg.epochs,
                               seed=cfg.seed, **vae_kw).fit(X[:, :, idx])
             for w in g:
+                cal_errs[inputs, int(w)] = det.channel_errors(Xcal[w][:, :, idx])
                 med = float(np.nanmedian(det.score_samples(Xcal[w][:, :, idx])))
                 for sc in cfg.scenarios:
                     Xw, y = Xte[w, sc]
+                    errs[inputs, int(w), sc] = det.channel_errors(Xw[:, :, idx])
                     scores[inputs, int(w), sc] = (det.score_samples(Xw[:, :, idx]), y, med)
+        if spec_short is not None:
+            XS = np.concatenate([x for w in fit_w for x in Str[w]])
+            for inputs in INPUTS:
+                idx = _channel_index(spec_short, inputs)
+                det = VAEDetector(spec_short.with_inputs(inputs), epochs=cfg.epochs,
+                                  seed=cfg.seed, **vae_kw).fit(XS[:, :, idx])
+                for w in g:
+                    short_cal[inputs, int(w)] = max_over_short(
+                        det.score_samples(Scal[w][:, :, idx]), n_sub)
+                    for sc in cfg.scenarios:
+                        short_s[inputs, int(w), sc] = max_over_short(
+                            det.score_samples(Ste[w, sc][:, :, idx]), n_sub)
+            del XS
         adv(1)
     out_cal = {sc: {} for sc in cfg.scenarios}
     out_raw = {sc: {} for sc in cfg.scenarios}
@@ -667,6 +862,18 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
             out_raw[sc][inputs] = auc(s, y)
             out_cal[sc][inputs] = auc(s / m, y)
             per_w[sc][inputs] = [auc(p[0], p[1]) for p in parts]
+    fused = {}
+    for sc in cfg.scenarios:
+        y = np.concatenate([Xte[w, sc][1] for w in train_w])
+        wid = np.concatenate([np.full(len(Xte[w, sc][1]), w) for w in train_w])
+        err = {inp: np.concatenate([errs[inp, w, sc] for w in train_w]) for inp in INPUTS}
+        cal = {inp: {w: cal_errs[inp, w] for w in train_w} for inp in INPUTS}
+        short = None
+        if spec_short is not None:
+            short = ({inp: np.concatenate([short_s[inp, w, sc] for w in train_w])
+                      for inp in INPUTS},
+                     {inp: {w: short_cal[inp, w] for w in train_w} for inp in INPUTS})
+        fused[sc] = _fusion_variants(err, cal, y, wid, spec_both, short)
     energy = None
     if spec_both.template_channels:
         # the non-learned baseline of run_benchmark: mean squared torque deviation
@@ -692,6 +899,7 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         "auc": out_cal if cfg.calibration == "wearer" else out_raw,
         "auc_uncalibrated": out_raw, "auc_wearer_calibrated": out_cal,
         "auc_per_wearer": per_w,
+        "variants": _by_variant(fused),
         "baselines": {"template_energy": energy} if energy is not None else {},
         "conflict_kinds": {sc: [kinds[w, sc] for w in train_w] for sc in cfg.scenarios},
         "validation_wearers": [source.wearer_ids[w] for w in train_w],
@@ -700,6 +908,15 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         "total_s": time.perf_counter() - t_start,
         "machine": _machine(),
     }
+
+
+def _by_variant(per_scenario: dict) -> dict:
+    """{scenario: {variant: v}} -> {variant: {scenario: v}}."""
+    out = {}
+    for sc, d in per_scenario.items():
+        for name, v in d.items():
+            out.setdefault(name, {})[sc] = v
+    return out
 
 
 def _kind_of(rec) -> str | None:

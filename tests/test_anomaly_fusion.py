@@ -1,0 +1,120 @@
+"""Evaluation variants of the benchmark: per-wearer log-normal calibration (log_z), the
+fusion rules (fuse_z), the multi-scale alignment (max_over_short) and the new options
+(short_window_s, --held-out)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from scipy.stats import norm
+from typer.testing import CliRunner
+
+from exohil.cli import app
+from exohil.errors import ParameterError
+from exohil.learning import anomaly_bench
+from exohil.learning.anomaly import WindowSpec, make_windows
+from exohil.learning.anomaly_bench import fuse_z, log_z, max_over_short
+
+torch.set_num_threads(1)
+
+
+def test_log_z_against_the_closed_form():
+    # log c = m + d * (-1, +1): mean m, (population) SD d exactly
+    m, d = math.log(0.02), 0.5
+    normal = np.exp([m - d, m + d])
+    s = np.exp(m + d * np.array([-2.0, 0.0, 1.5, 3.0]))
+    np.testing.assert_allclose(log_z(s, normal), [-2.0, 0.0, 1.5, 3.0], atol=1e-12)
+    # invariant to a common scale of scores and normal scores (a per-wearer gain cancels)
+    np.testing.assert_allclose(log_z(7 * s, 7 * normal), log_z(s, normal), atol=1e-12)
+    # NaN stays NaN (an invalid window), non-finite normal scores are ignored
+    z = log_z(np.array([np.nan, s[1]]), np.r_[normal, np.nan, np.inf])
+    assert math.isnan(z[0]) and z[1] == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("normal, match", [([0.1], "at least 2"), ([0.1, 0.1], "spread"),
+                                           ([0.1, -1.0, np.nan], "at least 2")])
+def test_log_z_refuses_unusable_normal_scores(normal, match):
+    with pytest.raises(ParameterError, match=match):
+        log_z(np.array([0.2]), np.array(normal))
+
+
+def test_fuse_z_rules():
+    a = np.array([-1.0, 0.0, 2.0, 0.5])
+    b = np.array([1.0, 0.0, -3.0, 0.5])
+    np.testing.assert_array_equal(fuse_z([a, b], "max"), [1.0, 0.0, 2.0, 0.5])
+    poe = fuse_z([a, b], "poe")
+    # z = 0 is the normal median: tail probability 1/2 per part, log 2 each
+    assert poe[1] == pytest.approx(2 * math.log(2.0), rel=1e-12)
+    # independent tails multiply: the joint tail probability of (2, -3)
+    assert poe[2] == pytest.approx(-math.log(norm.sf(2.0) * norm.sf(-3.0)), rel=1e-12)
+    # monotone in each part (an anomaly in either modality raises the fused score)
+    assert np.all(np.diff(fuse_z([np.linspace(-3, 3, 13), np.zeros(13)], "poe")) > 0)
+    with pytest.raises(ParameterError, match="fusion rule"):
+        fuse_z([a, b], "mean")
+
+
+def test_max_over_short_matches_the_window_geometry():
+    """Short windows k .. k + n_sub - 1 are exactly the sub-windows of long window k."""
+    long_spec = WindowSpec(window_s=1.0, stride_s=0.1, sample_rate_hz=100.0,
+                           feature_rate_hz=20.0)
+    short_spec, n_sub = anomaly_bench._short_spec(long_spec, 0.4)
+    assert n_sub == 7
+    rng = np.random.default_rng(3)
+    F = rng.normal(size=(437, long_spec.n_channels))
+    XL, XS = make_windows(F, long_spec), make_windows(F, short_spec)
+    assert XS.shape[0] == XL.shape[0] + n_sub - 1
+    sb, ps = long_spec.stride_blocks, short_spec.n_points
+    for k in range(XL.shape[0]):
+        for j in range(n_sub):
+            np.testing.assert_array_equal(XS[k + j], XL[k, j * sb:j * sb + ps])
+    # the aggregation against a loop, and NaN propagation (an invalid short window)
+    s = rng.uniform(size=XS.shape[0])
+    s[10] = np.nan
+    got = max_over_short(s, n_sub)
+    ref = np.array([np.max(s[k:k + n_sub]) for k in range(XL.shape[0])])
+    np.testing.assert_array_equal(got, ref)
+    assert np.isnan(got[4:11]).all() and np.isfinite(got[:4]).all()
+    assert max_over_short(s[:3], n_sub).size == 0
+
+
+@pytest.mark.parametrize("short", [1.0, 1.5, 0.42, 0.0, -0.3, float("nan")])
+def test_bad_short_window_is_refused(short):
+    with pytest.raises(ParameterError):
+        anomaly_bench.check_config(replace(anomaly_bench.QUICK, short_window_s=short))
+
+
+def test_bad_wearer_counts_are_refused():
+    with pytest.raises(ParameterError, match="n_test"):
+        anomaly_bench.check_config(replace(anomaly_bench.QUICK, n_test=0))
+
+
+def test_multiscale_and_fusion_variants_are_reported():
+    cfg = replace(anomaly_bench.QUICK, n_train=3, n_test=1, seconds_train=6.0,
+                  seconds_test=12.0, epochs=2, source="synthetic", scenarios=("imbalance",),
+                  severities=("medium",), short_window_s=0.4, iforest_trees=5,
+                  timing_reps=5)
+    want = {"log_z", "modality_fusion_max", "modality_fusion_poe", "late_fusion_max",
+            "late_fusion_poe", "short_only", "multiscale_max", "multiscale_poe"}
+    val = anomaly_bench.run_validation(cfg, folds=3)
+    bench = anomaly_bench.run_benchmark(cfg)
+    for res in (val, bench):
+        assert want <= set(res["variants"])
+        for name in want:
+            for v in res["variants"][name]["imbalance"].values():
+                assert math.isnan(v) or 0.0 <= v <= 1.0
+        assert set(res["variants"]["multiscale_max"]["imbalance"]) == {"both", "torque",
+                                                                       "encoder"}
+    # the headline is unchanged by the variant: the same run without it
+    plain = anomaly_bench.run_validation(replace(cfg, short_window_s=None), folds=3)
+    assert plain["auc"] == val["auc"] and "multiscale_max" not in plain["variants"]
+    assert plain["variants"]["log_z"] == val["variants"]["log_z"]
+
+
+def test_held_out_option_is_refused_with_validate():
+    r = CliRunner().invoke(app, ["benchmark", "anomaly", "--validate", "--held-out", "12",
+                                 "--json"])
+    assert r.exit_code == 2 and "held-out" in r.output
