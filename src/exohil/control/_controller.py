@@ -201,8 +201,11 @@ class ImpedanceController(Controller):
         self.dob = DisturbanceObserver(dynamics, beta=p.beta, gain=p.dob_gain)
         # opt-in SEA-model estimator of the law's angle / velocity at the SEA joints
         self.sea_kf = None
+        self._Xlaw = None
         if p.velocity_estimator == "sea_model":
             self.sea_kf = self._build_sea_estimator(p, act, dt, res_q)
+            if p.sea_deflection_rate:
+                self._Xlaw = np.zeros_like(self.kf._X)
         # buffers
         self._ref = np.zeros((3, n))
         self.q_d, self.qd_d, self.qdd_d = self._ref[0], self._ref[1], self._ref[2]
@@ -564,7 +567,11 @@ class ImpedanceController(Controller):
         if P[K.P_TR_LOOP] != 0.0:
             K.transparent_loop(dob._M, dob._C, dob._g, q, theta, tau_s, self._V, self._W, P,
                                dt)
-        if K.law_step(dob._M, dob._C, dob._g, tau_hat, kf._X, ref, self._MB, self._V,
+        Xlaw = kf._X
+        if self._Xlaw is not None:
+            Xlaw = self._Xlaw
+            K.sea_law_state(kf._X, Xlaw, sk.Xl, sk.idx, n)
+        if K.law_step(dob._M, dob._C, dob._g, tau_hat, Xlaw, ref, self._MB, self._V,
                       self._W, P, dt, out):
             self._fault(FAULT_OUTPUT)
             return self._hold(out, dt, True, predict=False)   # the estimators ran

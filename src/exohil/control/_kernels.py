@@ -643,3 +643,15 @@ def sea_estimate(Phi, Gam, Kg, PhiF, GamF, X, Xl, Xp, ring, env, q, theta, idx, 
         if ql[i] < lo[i] or ql[i] > hi[i]:
             bits |= 4
     return bits
+
+
+@jit
+def sea_law_state(X, Xlaw, Xl, idx, n):  # noqa: N803
+    """The kinematic filters' state ``X`` (3, 3n) copied into ``Xlaw`` with eq. uf's
+    deflection rate (row 1, columns ``2n + idx``) replaced by the SEA model's
+    ``theta_dot - qd`` at the latency horizon (``ControllerParams.sea_deflection_rate``)."""
+    for i in range(X.shape[0]):
+        for j in range(X.shape[1]):
+            Xlaw[i, j] = X[i, j]
+    for c in range(Xl.shape[0]):
+        Xlaw[1, 2 * n + idx[c]] = Xl[c, 3] - Xl[c, 1]

@@ -357,6 +357,9 @@ class ControllerParams:
     sea_envelope : bool
         The SEA model limits the command it propagates like the actuator's torque-speed
         envelope (the SEA's torque limit and no-load speed) at its estimated rotor speed.
+    sea_deflection_rate : bool
+        With ``"sea_model"``: eq. uf's deflection rate ``theta_dot - q_dot`` from the SEA
+        model too (at the latency horizon) instead of the deflection's kinematic filter.
     safety : SafetyParams
     """
 
@@ -404,6 +407,7 @@ class ControllerParams:
     sea_noise_counts: float = 0.3
     sea_delay_ticks: int = 1
     sea_envelope: bool = True
+    sea_deflection_rate: bool = False
     safety: SafetyParams = field(default_factory=SafetyParams)
 
     def __post_init__(self):

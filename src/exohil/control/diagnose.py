@@ -251,6 +251,9 @@ def main(argv=None) -> int:
                     help="ControllerParams.sea_d_psd (with --velocity sea_model)")
     ap.add_argument("--no-sea-envelope", action="store_true",
                     help="ControllerParams.sea_envelope=False (with --velocity sea_model)")
+    ap.add_argument("--sea-deflection-rate", action="store_true",
+                    help="ControllerParams.sea_deflection_rate=True (eq. uf's deflection "
+                         "rate from the SEA model; with --velocity sea_model)")
     ap.add_argument("--cohort", default=None,
                     help="a cohort file (exohil cohort generate); default: the documented "
                          "1-wearer cohort")
@@ -287,6 +290,8 @@ def main(argv=None) -> int:
         kw["sea_d_psd"] = a.sea_d_psd
     if a.no_sea_envelope:
         kw["sea_envelope"] = False
+    if a.sea_deflection_rate:
+        kw["sea_deflection_rate"] = True
     p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
     gains = a.gains or ("actuator" if a.actuator is not None else "preset")
     if gains == "actuator":
