@@ -263,3 +263,40 @@ def test_sea_model_tick_is_allocation_free(traced_growth):
     assert grown < 512, grown          # the thresholds of tests/test_control_fast.py
     assert peak < 2048, peak
     assert np.all(np.isfinite(out))
+
+
+def test_sea_model_predicts_through_a_short_stale_gap():
+    """A 5-tick stale gap (SafetyParams.predict_through_gaps): the SEA model propagates
+    its state with the held command instead of freezing, and the loop resumes unfaulted
+    with finite commands within the limit."""
+    ctl = _controller()
+    q, th = _frames()
+    frame = SensorFrame.zeros(4)
+    frame.q[:] = q[0]
+    frame.theta[:] = th[0]
+    ctl.reset(frame)
+    out = np.zeros(4)
+
+    def feed(k):
+        frame.q[:] = q[k]
+        frame.theta[:] = th[k]
+        frame.tau_spring[:] = K_S * (th[k] - q[k])
+        frame.tau_spring[[0, 2]] = 0.0
+
+    t = 0.0
+    for k in range(1, 200):
+        t = k * 1e-3
+        frame.t_s = t
+        feed(k)
+        ctl.step(frame, 1e-3, out)
+    x_before = ctl.sea_kf.X.copy()
+    for _ in range(5):                         # the same timestamp: stale, not yet a fault
+        ctl.step(frame, 1e-3, out)
+    moved = np.abs(ctl.sea_kf.X[:, 0] - x_before[:, 0])
+    np.testing.assert_allclose(moved, np.abs(x_before[:, 1]) * 5e-3, rtol=0.2)
+    for k in range(205, 260):
+        frame.t_s = k * 1e-3
+        feed(k)
+        ctl.step(frame, 1e-3, out)
+        assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= 30.0)
+    assert not ctl.fault

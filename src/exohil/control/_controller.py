@@ -272,7 +272,9 @@ class ImpedanceController(Controller):
             Mj = p.diag("sea_joint_inertia_kgm2", self.n)[idx]
         f = SEAKalman(idx.size, dt, inertia_kgm2=Mj, K=self.sea.K[idx], B=self.sea.B[idx],
                       D=p.motor_damping, resolution_q_rad=res_q,
-                      resolution_theta_rad=p.deflection_resolution_rad,
+                      resolution_theta_rad=(p.deflection_resolution_rad
+                                            if p.sea_theta_resolution_rad is None
+                                            else p.sea_theta_resolution_rad),
                       noise_counts=p.sea_noise_counts, d_psd=p.sea_d_psd,
                       motor_psd=p.sea_motor_psd, joint_psd=p.sea_joint_psd,
                       delay_ticks=int(p.sea_delay_ticks), horizon_s=self._L,

@@ -360,6 +360,11 @@ class ControllerParams:
     sea_deflection_rate : bool
         With ``"sea_model"``: eq. uf's deflection rate ``theta_dot - q_dot`` from the SEA
         model too (at the latency horizon) instead of the deflection's kinematic filter.
+    sea_theta_resolution_rad : float or None
+        Resolution of the rotor angle ``theta`` for the SEA model (rad); None =
+        ``deflection_resolution_rad`` (the simulator's default motor encoder sits on the
+        spring's input and has the joint encoder's resolution; on the motor shaft it is
+        finer by the gear ratio).
     safety : SafetyParams
     """
 
@@ -408,6 +413,7 @@ class ControllerParams:
     sea_delay_ticks: int = 1
     sea_envelope: bool = True
     sea_deflection_rate: bool = False
+    sea_theta_resolution_rad: float | None = None
     safety: SafetyParams = field(default_factory=SafetyParams)
 
     def __post_init__(self):
@@ -456,6 +462,11 @@ class ControllerParams:
             if np.any(~np.isfinite(a)) or np.any(a <= 0):
                 raise ParameterError(f"ControllerParams.sea_joint_inertia_kgm2 must be > 0 "
                                      f"or None, got {a}")
+        if self.sea_theta_resolution_rad is not None and not (
+                math.isfinite(self.sea_theta_resolution_rad)
+                and self.sea_theta_resolution_rad > 0):
+            raise ParameterError(f"ControllerParams.sea_theta_resolution_rad must be > 0 or "
+                                 f"None, got {self.sea_theta_resolution_rad}")
         if not (isinstance(self.sea_delay_ticks, (int, np.integer))
                 and 0 <= self.sea_delay_ticks <= 50):
             raise ParameterError(f"ControllerParams.sea_delay_ticks must be an integer in "

@@ -254,6 +254,10 @@ def main(argv=None) -> int:
     ap.add_argument("--sea-deflection-rate", action="store_true",
                     help="ControllerParams.sea_deflection_rate=True (eq. uf's deflection "
                          "rate from the SEA model; with --velocity sea_model)")
+    ap.add_argument("--motor-encoder-on-shaft", action="store_true",
+                    help="sensor variant: the motor encoder on the motor shaft (finer by the "
+                         "gear ratio; SensorParams(motor_encoder_at_joint=False)), the SEA "
+                         "model told its resolution")
     ap.add_argument("--cohort", default=None,
                     help="a cohort file (exohil cohort generate); default: the documented "
                          "1-wearer cohort")
@@ -278,6 +282,12 @@ def main(argv=None) -> int:
                                latency_ticks=0)
         kw.update(encoder_lines=2 ** 20, latency_s=0.5e-3,
                   deflection_resolution_rad=2.0 * math.pi / 2 ** 22)
+    if a.motor_encoder_on_shaft:
+        if a.ideal_sensors:
+            ap.error("--motor-encoder-on-shaft and --ideal-sensors exclude each other")
+        sensors = SensorParams(motor_encoder_at_joint=False)
+        kw["sea_theta_resolution_rad"] = (sensors.joint_resolution_rad
+                                          / float(sea.gear_ratio))
     if a.no_scale_kz:
         kw["scale_K_z_with_w"] = False
     if a.no_scale_kg:
