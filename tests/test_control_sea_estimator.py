@@ -300,3 +300,57 @@ def test_sea_model_predicts_through_a_short_stale_gap():
         ctl.step(frame, 1e-3, out)
         assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= 30.0)
     assert not ctl.fault
+
+
+def test_interpreted_sea_kernels_equal_the_compiled_ones(monkeypatch):
+    """Without numba the SEA kernels run as plain Python: the same commands (the fallback
+    is the same code, not a second implementation)."""
+    from exohil.control import _kernels
+    if not _kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed: the kernels already run interpreted")
+    q, th = _frames()
+
+    def run():
+        ctl = _controller(sea_deflection_rate=True)
+        frame = SensorFrame.zeros(4)
+        frame.q[:] = q[0]
+        frame.theta[:] = th[0]
+        ctl.reset(frame)
+        out = np.zeros(4)
+        U = np.zeros((300, 4))
+        for k in range(1, 301):
+            frame.t_s = k * 1e-3
+            frame.q[:] = q[k]
+            frame.theta[:] = th[k]
+            frame.tau_spring[:] = K_S * (th[k] - q[k])
+            U[k - 1] = ctl.step(frame, 1e-3, out)
+        return U
+
+    U = run()
+    for name in ("sea_estimate", "sea_push_command", "sea_kalman_update",
+                 "sea_kalman_predict", "sea_latency_predict", "sea_law_state"):
+        monkeypatch.setattr(_kernels, name, getattr(_kernels, name).py_func)
+    np.testing.assert_allclose(run(), U, rtol=0, atol=1e-11)
+    assert np.max(np.abs(U)) > 0.1
+
+
+def test_closed_loop_on_the_simulator_with_the_sea_model():
+    """4.5 s of normative walking with ``velocity_estimator="sea_model"``: the residual's
+    decomposition (with the law's SEA-model ``q_hat, qd_hat``) stays an identity, no fault,
+    no NaN command, and the law's velocity error against the true state stays at the
+    kinematic filter's level (measured 0.06-0.09 rad/s on 30 s runs; bound 0.15)."""
+    from exohil.control.diagnose import residual_diagnosis
+    from exohil.data.cohort import generate_cohort
+    from exohil.dynamics import SEAParams
+    sea = SEAParams()
+    cohort = generate_cohort(1, 11, trials_per_task=2, cycles_per_trial=5)
+    p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad,
+                                   velocity_estimator="sea_model")
+    d = residual_diagnosis(cohort, seconds=4.5, heel_strike_delay_s=0.0, params=p, sea=sea)
+    assert d["velocity_estimator"] == "sea_model"
+    assert d["identity_error_nm"] < 1e-9
+    m = d["metrics"]
+    assert m["faults"] == [] and m["nan_commands"] == 0
+    assert 0.0 < d["velocity_error_rms_rad_s"] < 0.15
+    assert d["terms"]["residual"]["total_pct"] == pytest.approx(
+        100 * m["impedance_residual_ratio"], rel=1e-9)

@@ -24,8 +24,8 @@ from exohil.control import _kernels as K
 from exohil.control._filters import KinematicKalman
 from exohil.control._observer import DisturbanceObserver
 from exohil.control._params import MODES, ControllerParams, SEASpec, sea_spec
-from exohil.control._sea_estimator import SEAKalman
 from exohil.control._references import ConstantReference, CycleReference, Reference
+from exohil.control._sea_estimator import SEAKalman
 from exohil.control._weighting import weight_scalar
 from exohil.dynamics import Dynamics
 from exohil.errors import ParameterError, SafetyFault
