@@ -76,7 +76,9 @@ class ImpedanceController(Controller):
         u_f &= -K_v(\\dot\\theta - \\dot q) \\quad\\text{(eq. uf)},\\qquad u = u_f + u_s
         \\quad\\text{(eq. controlSection3)}
 
-    ``qd, qdd`` are Kalman estimates (predicted over ``latency_s`` when set), ``d/dt[...]``
+    ``qd, qdd`` are Kalman estimates (predicted over ``latency_s`` when set; at the SEA
+    joints ``velocity_estimator="sea_model"`` takes ``q, qd`` from the SEA-model filter,
+    :class:`exohil.control._sea_estimator.SEAKalman`, instead), ``d/dt[...]``
     a filtered derivative (time constant ``deriv_T_s``; dropped when ``qdd_r_rate_term`` is
     False), ``1/w`` uses the floored ``w``; ``C_d, K_d, K_z, K_v, B`` diagonal. Options:
     ``+ D theta_dot`` (``motor_damping``) and ``u_f`` relative to ``c d/dt(u_s)/K``
