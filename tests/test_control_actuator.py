@@ -157,12 +157,13 @@ def test_diagnose_actuator_flags(capsys, monkeypatch):
     from exohil.control import diagnose
     seen = {}
 
-    def fake(**kw):
-        seen.update(kw)
+    def fake(dataset=None, wearer=0, **kw):
+        seen.update(kw, dataset=dataset, wearer=wearer)
         return {"metrics": {}}
     monkeypatch.setattr(diagnose, "residual_diagnosis", fake)
     assert diagnose.main(["--actuator", "gear50", "--json"]) == 0
     assert seen["sea"] == actuator_class("gear50")
+    assert seen["dataset"] is None and seen["wearer"] == 0     # the default cohort, wearer 0
     assert seen["params"] == ControllerParams.for_actuator(actuator_class("gear50"))
     assert diagnose.main(["--actuator", "gear50", "--gains", "preset", "--json"]) == 0
     assert seen["params"] == ControllerParams.simulator(motor_damping=0.1)
