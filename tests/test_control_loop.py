@@ -11,7 +11,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from exohil.control import FAULT_STALE, ConstantReference, build_controller, closed_loop_metrics
+from exohil.control import (
+    FAULT_STALE,
+    ConstantReference,
+    ControllerParams,
+    build_controller,
+    closed_loop_metrics,
+)
 from exohil.control._testbed import SEALegTestbed, TwoLinkLeg, WearerSpec, gait_cycle
 from exohil.runtime.interfaces import SensorFrame
 
@@ -118,19 +124,32 @@ _vals = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
                   st.floats(-3.0, 3.0), st.sampled_from([0.0, 1e300, -1e300, 1e-300]))
 
 
+_FUZZ_PARAMS = {
+    "default": None,
+    # the simulator preset: latency prediction, torque-loop transparent law, gap prediction
+    "simulator": lambda: ControllerParams.simulator(motor_damping=0.1),
+    # with the opt-in SEA-model estimator (its own Kalman state, command ring, envelope)
+    "sea_model": lambda: ControllerParams.simulator(motor_damping=0.1,
+                                                    velocity_estimator="sea_model"),
+}
+
+
 @pytest.mark.slow
-@settings(max_examples=40, deadline=None,
+@settings(max_examples=60, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(seq=st.lists(st.tuples(st.lists(_vals, min_size=6, max_size=6),
                               st.sampled_from([1e-3, 1e-3, 0.0, -0.5, 5.0, math.nan]),
                               st.booleans(), st.sampled_from([1e-3, 1e-3, 0.0, math.inf])),
                     min_size=1, max_size=25),
-       mode=st.sampled_from(["transparent", "normative", "fixed_impedance"]))
-def test_fuzz_step_outputs_finite_and_within_limits(seq, mode):
+       mode=st.sampled_from(["transparent", "normative", "fixed_impedance"]),
+       params=st.sampled_from(sorted(_FUZZ_PARAMS)))
+def test_fuzz_step_outputs_finite_and_within_limits(seq, mode, params):
     dyn = TwoLinkLeg()
     sea = {"K": 635.0, "B": 0.1, "torque_limit": 40.0, "speed_limit": 10.0}
     ref = None if mode == "transparent" else gait_cycle(PH)
-    ctl = build_controller(mode, dyn, sea, reference=ref)
+    make = _FUZZ_PARAMS[params]
+    ctl = build_controller(mode, dyn, sea, reference=ref,
+                           params=None if make is None else make())
     frame = SensorFrame.zeros(2)
     frame.q[:] = [0.2, 0.4]
     ctl.reset(frame)

@@ -173,6 +173,23 @@ def dob_update(M, C, g, qd, tau_s, D, S, dt):  # noqa: N803
 
 
 @jit
+def _limit_bits(ql, vl, V, P):  # noqa: N803
+    """Fault bits of the law's state: 8 = a speed above the limit, 4 = an angle outside the
+    joint range."""
+    n = ql.shape[0]
+    bits = 0
+    lim = P[P_QDLIM]
+    for i in range(n):
+        if abs(vl[i]) > lim:
+            bits |= 8
+    lo, hi = V[V_QLO], V[V_QHI]
+    for i in range(n):
+        if ql[i] < lo[i] or ql[i] > hi[i]:
+            bits |= 4
+    return bits
+
+
+@jit
 def estimate(q, theta, tau_s, X, Xp, F, K, meas, V, W, P):  # noqa: N803
     """Estimators of one tick (step 2 of the controller) and the speed / range checks.
 
@@ -211,16 +228,7 @@ def estimate(q, theta, tau_s, X, Xp, F, K, meas, V, W, P):  # noqa: N803
         for i in range(n):
             vl[i] = X[1, i]
             ql[i] = X[0, i]
-    bits = 0
-    lim = P[P_QDLIM]
-    for i in range(n):
-        if abs(vl[i]) > lim:
-            bits |= 8
-    lo, hi = V[V_QLO], V[V_QHI]
-    for i in range(n):
-        if ql[i] < lo[i] or ql[i] > hi[i]:
-            bits |= 4
-    return bits
+    return _limit_bits(ql, vl, V, P)
 
 
 @jit
@@ -632,17 +640,7 @@ def sea_estimate(Phi, Gam, Kg, PhiF, GamF, X, Xl, Xp, ring, env, q, theta, idx, 
     for c in range(X.shape[0]):
         ql[idx[c]] = Xl[c, 0]
         vl[idx[c]] = Xl[c, 1]
-    n = ql.shape[0]
-    bits = 0
-    lim = P[P_QDLIM]
-    for i in range(n):
-        if abs(vl[i]) > lim:
-            bits |= 8
-    lo, hi = V[V_QLO], V[V_QHI]
-    for i in range(n):
-        if ql[i] < lo[i] or ql[i] > hi[i]:
-            bits |= 4
-    return bits
+    return _limit_bits(ql, vl, V, P)
 
 
 @jit
