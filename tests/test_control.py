@@ -345,3 +345,11 @@ def test_phase_reference_drives_a_dmp_with_the_oscillator():
     buf = np.zeros((3, 2))
     dmp.step(ref.phase, ref.omega, dt, buf)
     np.testing.assert_allclose(ctl.q_d, buf[0], atol=1e-9)
+
+
+def test_gain_of_the_wrong_length_is_a_parameter_error():
+    from exohil.control._params import _diag
+    from exohil.errors import ParameterError
+    assert np.array_equal(_diag((1.0, 2.0), 2, "C_d"), [1.0, 2.0])
+    with pytest.raises(ParameterError, match="one value per joint"):
+        _diag((1.0, 2.0, 3.0), 2, "C_d")

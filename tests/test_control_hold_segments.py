@@ -54,3 +54,4 @@ def test_empty_segment_is_nan_not_zero():
     z = np.zeros((500, 2))
     seg = _hold_segments(log, z, log.w[:, None], 15.0, [0, 1], {"none": (9.0, 10.0)})
     assert seg["none"]["ticks"] == 0 and np.isnan(seg["none"]["residual_ratio"])
+

@@ -26,6 +26,7 @@ from exohil.control._params import (
                                         sea_spec,
 )
 from exohil.control._references import ConstantReference, CycleReference, PhaseReference, Reference
+from exohil.control._sea_estimator import SEAKalman
 from exohil.control._weighting import ScoreScaling, WeightParams, calibrate_score_scaling, weight
 from exohil.control.metrics import closed_loop_metrics
 
@@ -34,7 +35,7 @@ __all__ = [
     "ImpedanceController", "build_controller", "check_mode", "fault_names",
     "FAULT_INVALID", "FAULT_STALE", "FAULT_JOINT", "FAULT_SPEED", "FAULT_OUTPUT",
     "FAULT_REFERENCE", "FAULT_NAMES",
-    "KinematicKalman", "FilteredDerivative", "kalman_gains",
+    "KinematicKalman", "FilteredDerivative", "kalman_gains", "SEAKalman",
     "DisturbanceObserver", "observer_gain_scalar", "proposition1_radius",
     "boundary_layer_eigenvalues", "damping_ratio",
     "Reference", "ConstantReference", "CycleReference", "PhaseReference",

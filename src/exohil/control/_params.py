@@ -161,7 +161,11 @@ def _diag(x, n: int, name: str) -> np.ndarray:
         if not np.allclose(a, np.diag(np.diag(a))):
             raise ParameterError(f"{name} must be diagonal (given as a matrix it was not)")
         a = np.diag(a)
-    a = np.broadcast_to(a.ravel() if a.ndim else a, (n,)).astype(float).copy()
+    try:
+        a = np.broadcast_to(a.ravel() if a.ndim else a, (n,)).astype(float).copy()
+    except ValueError:
+        raise ParameterError(f"{name} must be a scalar or have one value per joint ({n}), "
+                             f"got {a.size} values") from None
     return a
 
 
