@@ -113,8 +113,7 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     ``clip_rms_pct`` (RMS of the undelivered command), ``unsaturated_view`` ({"residual_pct",
     "excluded_fraction"}), ``identity_error_nm`` (max deviation of the decomposition).
     """
-    from exohil.control._params import ControllerParams
-    from exohil.control._simstudy import default_cohort
+    from exohil.control._simstudy import default_cohort, simulator_params
     from exohil.dynamics import SEAParams
     from exohil.errors import ParameterError
     from exohil.sim import simulate
@@ -127,8 +126,7 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
                              f"skip_s + 2 s ({skip_s + 2.0}) for the band estimates")
     ds = default_cohort() if dataset is None else dataset
     sea = SEAParams() if sea is None else sea
-    if params is None:
-        params = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad)
+    params = simulator_params(sea, params)
     kw = {} if heel_strike_delay_s is None else {"heel_strike_delay_s": heel_strike_delay_s}
     probe = _Probe()
     log = simulate(ds, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
@@ -265,6 +263,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     from exohil.control._params import ControllerParams
+    from exohil.control._simstudy import simulator_params
     from exohil.dynamics import SEAParams
     from exohil.dynamics.sea import actuator_class
     from exohil.sim.sensors import SensorParams
@@ -302,7 +301,7 @@ def main(argv=None) -> int:
         kw["sea_envelope"] = False
     if a.sea_deflection_rate:
         kw["sea_deflection_rate"] = True
-    p = ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
+    p = simulator_params(sea, **kw)
     gains = a.gains or ("actuator" if a.actuator is not None else "preset")
     if gains == "actuator":
         p = ControllerParams.for_actuator(sea, p)
