@@ -35,6 +35,20 @@ Protocol
   ``variants.wearer_calibrated_two_sided``: ``|log(s / median)|``, which also flags windows
   reconstructed unusually *well* (a collapsed, low-energy gait). ``auc_per_wearer``: the
   medium-severity AUC of each held-out wearer alone.
+- Calibrated-fusion variants (medium severity, also in :func:`run_validation`; fourth
+  round, none is the default): ``variants.log_z`` scores each window by :func:`log_z`
+  against its wearer's calibration windows (a log-normal model: the normal median *and*
+  spread); ``variants.modality_fusion_{max,poe}`` splits the "both" VAE's reconstruction
+  error into its torque and encoder channels, calibrates each part by :func:`log_z` and fuses
+  them (:func:`fuse_z`: max, or product of experts = sum of log tail probabilities);
+  ``variants.late_fusion_{max,poe}`` does the same with the torque-only and encoder-only
+  VAEs. With ``BenchConfig.short_window_s`` (``--short-window-s``): a second VAE per input
+  on short windows, each long window scored by the max of the short windows inside it
+  (:func:`max_over_short`), ``variants.short_only`` and ``variants.multiscale_{max,poe}``
+  (the long and the short z fused). The fusion variants use the unweighted channel errors.
+- ``BenchConfig.n_test`` (``--held-out N``): more held-out wearers as a second view; the
+  cohort is generated with ``n_train + n_test`` wearers, which is a different draw (the
+  generator's draws depend on the cohort size), training wearers included.
 - Timings: one window scored by the streaming path (numpy MLP) against the same network in
   torch (the baseline), one ``push`` of the streaming scorer, training time.
 
