@@ -118,3 +118,38 @@ def test_held_out_option_is_refused_with_validate():
     r = CliRunner().invoke(app, ["benchmark", "anomaly", "--validate", "--held-out", "12",
                                  "--json"])
     assert r.exit_code == 2 and "held-out" in r.output
+
+
+def test_modality_split_of_the_both_model_picks_the_torque_and_encoder_channels():
+    """With the "both" errors built from the single-input ones, the modality fusion of the
+    "both" model must equal the late fusion of the two single-input models."""
+    spec = WindowSpec(template="torque")
+    names = spec.channels                     # dev_tau_spring_* first, then q_*, phase
+    tau = np.array([c.startswith("dev_tau") for c in names])
+    assert tau.sum() == 2 and names[-2:] == ("phase_sin", "phase_cos")
+    rng = np.random.default_rng(1)
+    n, wid = 200, np.repeat([0, 1], 100)
+    y = rng.uniform(size=n) < 0.2
+
+    def errors(m, k):
+        return rng.lognormal(0.0, 0.5, size=(m, k))
+
+    A = errors(n, 2) * np.where(y, 3.0, 1.0)[:, None]        # torque: raised in a conflict
+    B = errors(n, 4)                                           # encoder: noise
+    both = np.empty((n, len(names)))
+    both[:, tau], both[:, ~tau] = A, B
+    calA = {w: errors(80, 2) for w in (0, 1)}
+    calB = {w: errors(80, 4) for w in (0, 1)}
+    calboth = {}
+    for w in (0, 1):
+        c = np.empty((80, len(names)))
+        c[:, tau], c[:, ~tau] = calA[w], calB[w]
+        calboth[w] = c
+    res = anomaly_bench._fusion_variants({"both": both, "torque": A, "encoder": B},
+                                         {"both": calboth, "torque": calA, "encoder": calB},
+                                         y, wid, spec)
+    for rule in ("max", "poe"):
+        assert res[f"modality_fusion_{rule}"]["both"] == pytest.approx(
+            res[f"late_fusion_{rule}"]["both"], abs=1e-12)
+    # the informative torque part ranks well, the noise part near chance
+    assert res["log_z"]["torque"] > 0.9 and abs(res["log_z"]["encoder"] - 0.5) < 0.15
