@@ -153,3 +153,13 @@ def test_modality_split_of_the_both_model_picks_the_torque_and_encoder_channels(
             res[f"late_fusion_{rule}"]["both"], abs=1e-12)
     # the informative torque part ranks well, the noise part near chance
     assert res["log_z"]["torque"] > 0.9 and abs(res["log_z"]["encoder"] - 0.5) < 0.15
+
+
+def test_vae_keywords_of_a_config_can_override_seed_and_epochs():
+    """``extra={"vae": {...}}`` reaches the VAE and may set its seed (it was passed twice)."""
+    from dataclasses import replace
+
+    from exohil.learning.anomaly_bench import QUICK, _vae_kwargs
+    assert _vae_kwargs(QUICK) == {"epochs": QUICK.epochs, "seed": QUICK.seed}
+    kw = _vae_kwargs(replace(QUICK, extra={"vae": {"seed": 7, "beta": 0.01}}))
+    assert kw == {"epochs": QUICK.epochs, "seed": 7, "beta": 0.01}

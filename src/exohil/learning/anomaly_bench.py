@@ -429,6 +429,13 @@ def _timing(det: VAEDetector, X: np.ndarray, reps: int) -> dict:
                         "max": float(np.max(t_push) * us)}}
 
 
+
+def _vae_kwargs(cfg) -> dict:
+    """:class:`VAEDetector` keywords of a benchmark config: its ``epochs`` and ``seed``, then
+    ``cfg.extra["vae"]`` (which may override them, e.g. ``{"seed": 1}`` for the seed
+    spread)."""
+    return {"epochs": cfg.epochs, "seed": cfg.seed, **dict(cfg.extra.get("vae", {}))}
+
 def run_benchmark(config: BenchConfig = QUICK, out_dir=None, progress=None,
                   dataset=None, model_out=None) -> dict:
     """Run the benchmark; write figures into ``out_dir`` if given. Returns the JSON dict.
@@ -583,8 +590,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         spec = spec_both.with_inputs(inputs)
         X = Xtr[:, :, idx]
         t0 = time.perf_counter()
-        dets[inputs] = VAEDetector(spec, epochs=cfg.epochs, seed=cfg.seed,
-                                   **dict(cfg.extra.get("vae", {}))).fit(X)
+        dets[inputs] = VAEDetector(spec, **_vae_kwargs(cfg)).fit(X)
         dets[inputs].set_template(pop_template)
         train_s[inputs] = time.perf_counter() - t0
         base["pca"][inputs] = PCADetector(spec, seed=cfg.seed).fit(X)
@@ -597,8 +603,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         t0 = time.perf_counter()
         for inputs in INPUTS:
             dets_short[inputs] = VAEDetector(
-                spec_short.with_inputs(inputs), epochs=cfg.epochs, seed=cfg.seed,
-                **dict(cfg.extra.get("vae", {}))).fit(
+                spec_short.with_inputs(inputs), **_vae_kwargs(cfg)).fit(
                 Xtr_short[:, :, _channel_index(spec_short, inputs)])
         train_s["short_windows"] = time.perf_counter() - t0
         del Xtr_short
@@ -841,8 +846,8 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         X = np.concatenate([x for w in fit_w for x in Xtr[w]])
         for inputs in INPUTS:
             idx = _channel_index(spec_both, inputs)
-            det = VAEDetector(spec_both.with_inputs(inputs), epochs=cfg.epochs,
-                              seed=cfg.seed, **vae_kw).fit(X[:, :, idx])
+            det = VAEDetector(spec_both.with_inputs(inputs),
+                              **_vae_kwargs(cfg)).fit(X[:, :, idx])
             for w in g:
                 cal_errs[inputs, int(w)] = det.channel_errors(Xcal[w][:, :, idx])
                 med = float(np.nanmedian(det.score_samples(Xcal[w][:, :, idx])))
@@ -854,8 +859,8 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
             XS = np.concatenate([x for w in fit_w for x in Str[w]])
             for inputs in INPUTS:
                 idx = _channel_index(spec_short, inputs)
-                det = VAEDetector(spec_short.with_inputs(inputs), epochs=cfg.epochs,
-                                  seed=cfg.seed, **vae_kw).fit(XS[:, :, idx])
+                det = VAEDetector(spec_short.with_inputs(inputs),
+                                  **_vae_kwargs(cfg)).fit(XS[:, :, idx])
                 for w in g:
                     short_cal[inputs, int(w)] = max_over_short(
                         det.score_samples(Scal[w][:, :, idx]), n_sub)
