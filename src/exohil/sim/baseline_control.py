@@ -28,6 +28,19 @@ and first-order low-pass filters (``velocity_cutoff_hz`` 40 Hz, ``accel_cutoff_h
 walking the knees' cuff torque RMS then falls from 1.05 N*m to 0.67, 4.7x below motors
 off instead of 3.0x, while with the hips actuated too 50 Hz is worse, 1.9x instead of 6.8x
 in the simulator's tau_e, the hips' ``B qddot`` term amplifying the noise).
+Opt-in estimator (``accel_estimator="kalman"``, default ``"difference"``): the joint's
+velocity and acceleration from a steady-state Kalman filter of a constant-jerk model (states
+``q, qd, qdd, dddot q``, white snap of spectral density ``snap_psd``; measurement variance
+``resolution_rad**2 (1/12 + noise_counts**2)``, gains from the discrete Riccati equation,
+:func:`constant_jerk_gains`) instead of the two cascaded first-order filters. Reason (found
+by splitting the residual cuff torque by band, docs/control.md "Where the transparent
+cuff torque comes from"): the cascade's acceleration lags the gait by ~8 ms (the 0-5 Hz
+band) and passes the encoder's quantisation at 22-60 Hz through ``B qdd``; the constant-jerk
+filter has less lag for the same noise. ``torque_rate_cutoff_hz`` (default None = the
+velocity corner) sets the corner of the torque error's filtered difference ``edot`` on its
+own: with the Kalman acceleration a faster one (100-200 Hz) helps, with the difference
+estimator it does not.
+
 The exo links' gravity ``g_exo`` comes from a planar model of the exo links alone
 (:func:`exohil.sim.session.exo_gravity_function`); gravity is linear in the segments'
 mass moments, so it equals the full model's minus the wearer's.
@@ -42,7 +55,61 @@ import numpy as np
 from exohil.errors import ParameterError
 from exohil.runtime.interfaces import Controller, SensorFrame
 
-__all__ = ["TransparentController", "JointPD", "ZeroTorque"]
+__all__ = ["TransparentController", "JointPD", "ZeroTorque", "constant_jerk_gains",
+           "ACCEL_ESTIMATORS"]
+
+#: acceleration estimators of :class:`TransparentController` (and of the controller's
+#: compiled torque loop, ``ControllerParams.transparent_accel_estimator``)
+ACCEL_ESTIMATORS: tuple[str, ...] = ("difference", "kalman")
+
+
+def constant_jerk_process_noise(dt: float, snap_psd: float) -> np.ndarray:
+    """Process noise (4, 4) of the constant-jerk model over ``dt`` (exact, van Loan).
+
+    State ``[q, qd, qdd, qddd]``, continuous white snap of spectral density ``snap_psd``:
+
+    .. math:: Q_{ij} = S \\frac{\\Delta t^{7-i-j}}{(3-i)!\\,(3-j)!\\,(7-i-j)}
+    """
+    Q = np.empty((4, 4))
+    for i in range(4):
+        for j in range(4):
+            a, b = 3 - i, 3 - j
+            Q[i, j] = snap_psd * dt ** (a + b + 1) / (math.factorial(a) * math.factorial(b)
+                                                      * (a + b + 1))
+    return Q
+
+
+def constant_jerk_transition(dt: float) -> np.ndarray:
+    """Transition (4, 4) of the constant-jerk model ``[q, qd, qdd, qddd]`` over ``dt``."""
+    return np.array([[1.0, dt, 0.5 * dt * dt, dt ** 3 / 6.0],
+                     [0.0, 1.0, dt, 0.5 * dt * dt],
+                     [0.0, 0.0, 1.0, dt],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
+def constant_jerk_gains(dt: float, snap_psd: float, meas_var: float) -> np.ndarray:
+    """Steady-state Kalman gain (4,) of the constant-jerk model, angle measured.
+
+    Prior covariance from the filtering DARE (:func:`scipy.linalg.solve_discrete_are`),
+    gain ``P H^T / (H P H^T + r)`` with ``H = [1, 0, 0, 0]`` and ``r = meas_var`` (rad^2).
+    ``snap_psd`` in (rad/s^4)^2/Hz. The update of one tick is
+    ``x- = F x``, ``x = x- + k (q_meas - x-[0])``.
+    """
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0
+               for v in (dt, snap_psd, meas_var)):
+        raise ParameterError(f"constant_jerk_gains needs finite dt, snap_psd, meas_var > 0, "
+                             f"got {dt!r}, {snap_psd!r}, {meas_var!r}")
+    from scipy.linalg import solve_discrete_are
+    F = constant_jerk_transition(dt)
+    H = np.array([[1.0, 0.0, 0.0, 0.0]])
+    P = solve_discrete_are(F.T, H.T, constant_jerk_process_noise(dt, snap_psd),
+                           np.array([[meas_var]]))
+    S = float(P[0, 0]) + meas_var
+    k = P[:, 0] / S
+    if not np.all(np.isfinite(k)):
+        raise ParameterError(f"constant_jerk_gains: the Riccati solution is not finite for "
+                             f"dt={dt}, snap_psd={snap_psd}, meas_var={meas_var}")
+    return k
 
 
 class _Differentiator:
@@ -104,17 +171,47 @@ class TransparentController(Controller):
         ``exo_gravity(q, out)`` writing the exo links' gravity torque (n,); None = 0.
     omega_rad_s, zeta : float
         Torque-loop natural frequency and damping ratio.
+    velocity_cutoff_hz, accel_cutoff_hz : float
+        Corners of the filtered differences (velocity of ``q, theta, e``; acceleration of
+        ``q`` with ``accel_estimator="difference"``).
+    accel_estimator : {"difference", "kalman"}
+        ``"difference"`` (default): the cascaded filtered differences. ``"kalman"``: the
+        joint velocity and acceleration (for ``tau_d`` and ``B qdd``) from the steady-state
+        constant-jerk Kalman filter (module doc); ``accel_cutoff_hz`` is then unused.
+    snap_psd : float
+        White-snap spectral density of the ``"kalman"`` estimator ((rad/s^4)^2/Hz).
+    resolution_rad, noise_counts : float
+        Joint-encoder resolution (rad per count) and its noise (counts RMS), the
+        ``"kalman"`` estimator's measurement variance ``res^2 (1/12 + noise^2)``; defaults:
+        the simulator's 2048-line quadrature encoders with 0.3 counts.
+    torque_rate_cutoff_hz : float or None
+        Corner of the filtered difference of the torque error ``e`` (``edot``); None (the
+        default) = ``velocity_cutoff_hz``, the earlier law.
     """
 
     def __init__(self, sea, joints, actuated=("knee_l", "knee_r"), *, exo_gravity=None,
                  exo_inverse_dynamics=None, omega_rad_s: float = 120.0, zeta: float = 0.7,
                  velocity_cutoff_hz: float = 40.0, accel_cutoff_hz: float = 15.0,
-                 inertia_compensation: bool = True):
+                 inertia_compensation: bool = True, accel_estimator: str = "difference",
+                 snap_psd: float = 2e6, resolution_rad: float = 2.0 * math.pi / 8192,
+                 noise_counts: float = 0.3, torque_rate_cutoff_hz: float | None = None):
         for name, v in (("omega_rad_s", omega_rad_s), ("zeta", zeta),
                         ("velocity_cutoff_hz", velocity_cutoff_hz),
-                        ("accel_cutoff_hz", accel_cutoff_hz)):
+                        ("accel_cutoff_hz", accel_cutoff_hz), ("snap_psd", snap_psd),
+                        ("resolution_rad", resolution_rad)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name} must be finite and > 0, got {v!r}")
+        if not (isinstance(noise_counts, (int, float)) and math.isfinite(noise_counts)
+                and noise_counts >= 0):
+            raise ParameterError(f"noise_counts must be finite and >= 0, got {noise_counts!r}")
+        if torque_rate_cutoff_hz is not None and not (
+                isinstance(torque_rate_cutoff_hz, (int, float))
+                and math.isfinite(torque_rate_cutoff_hz) and torque_rate_cutoff_hz > 0):
+            raise ParameterError(f"torque_rate_cutoff_hz must be None or finite and > 0, got "
+                                 f"{torque_rate_cutoff_hz!r}")
+        if accel_estimator not in ACCEL_ESTIMATORS:
+            raise ParameterError(f"accel_estimator must be one of {ACCEL_ESTIMATORS}, got "
+                                 f"{accel_estimator!r}")
         self.sea = sea
         self.joints = tuple(joints)
         self.actuated = tuple(actuated)
@@ -125,6 +222,17 @@ class TransparentController(Controller):
         self.kp = B * omega_rad_s ** 2 / K
         self.kd = 2.0 * zeta * omega_rad_s * B / K
         self.fv, self.fa = float(velocity_cutoff_hz), float(accel_cutoff_hz)
+        self.fe = None if torque_rate_cutoff_hz is None else float(torque_rate_cutoff_hz)
+        self.accel_estimator = accel_estimator
+        self.snap_psd = float(snap_psd)
+        self.meas_var = float(resolution_rad) ** 2 * (1.0 / 12.0 + float(noise_counts) ** 2)
+        self._kal = accel_estimator == "kalman"
+        self._X = np.zeros((4, n))          # constant-jerk Kalman state [q, qd, qdd, qddd]
+        self._Xp = np.zeros((4, n))
+        self._kx = np.zeros((4, n))
+        self._kgain = np.zeros((4, 1))
+        self._F = np.eye(4)
+        self._innov = np.zeros(n)
         self.exo_gravity = exo_gravity
         self.exo_id = exo_inverse_dynamics
         self.inertia_compensation = bool(inertia_compensation)
@@ -147,16 +255,23 @@ class TransparentController(Controller):
         eye = np.eye(m3)
         ip, iv, ia, ix = slice(0, m3), slice(m3, 2 * m3), slice(2 * m3, 3 * m3), \
             slice(9 * n, 12 * n)
+        # per-channel velocity coefficient: [q, theta] at the velocity corner, e at
+        # torque_rate_cutoff_hz (None: the velocity corner, the same number)
+        ale = al if self.fe is None else 1.0 - math.exp(-2.0 * math.pi * self.fe * dt)
+        alv = np.concatenate([np.full(2 * n, al), np.full(n, ale)])
         A[ip, ix] = eye                                  # prev' = x
-        A[iv, iv] = (1.0 - al) * eye                     # v' = (1-al) v + al/dt (x - prev)
-        A[iv, ix] = al / dt * eye
-        A[iv, ip] = -al / dt * eye
+        A[iv, iv] = np.diag(1.0 - alv)                   # v' = (1-al) v + al/dt (x - prev)
+        A[iv, ix] = np.diag(alv / dt)
+        A[iv, ip] = np.diag(-alv / dt)
         # a' = (1-be) a + be/dt (v' - v) = (1-be) a + be/dt (-al v + al/dt (x - prev))
         A[ia, ia] = (1.0 - be) * eye
-        A[ia, iv] = -be * al / dt * eye
-        A[ia, ix] = be * al / dt ** 2 * eye
-        A[ia, ip] = -be * al / dt ** 2 * eye
+        A[ia, iv] = np.diag(-be * alv / dt)
+        A[ia, ix] = np.diag(be * alv / dt ** 2)
+        A[ia, ip] = np.diag(-be * alv / dt ** 2)
         self._A = A
+        if self._kal:
+            self._F[:] = constant_jerk_transition(dt)
+            self._kgain[:, 0] = constant_jerk_gains(dt, self.snap_psd, self.meas_var)
         # u = tau_s + D thd + B qdd - kp e - kd edot, tau_s = e + tau_d; rows of the SEAs only.
         # G acts on w_new = [prev', v', a', x]: v', a' are the new estimates.
         G = np.zeros((n, nw))
@@ -180,6 +295,8 @@ class TransparentController(Controller):
         n = self.n
         self._xi.fill(0.0)
         self._xi[:3 * n] = self._x[:3 * n]  # prev = first reading
+        self._X.fill(0.0)
+        self._X[0] = frame.q                # Kalman: at the first reading, at rest
 
     def step(self, frame: SensorFrame, dt: float, out: np.ndarray) -> np.ndarray:
         if dt != self._dt:
@@ -191,6 +308,17 @@ class TransparentController(Controller):
         np.subtract(frame.tau_spring, self.tau_d, out=self._e)
         np.dot(self._A, self._w, out=self._xi_new)
         self._xi[:] = self._xi_new
+        if self._kal:
+            # constant-jerk Kalman: x- = F x, x = x- + k (q - x-[0]); its velocity and
+            # acceleration replace the filtered differences of q
+            n = self.n
+            X, Xp = self._X, self._Xp
+            np.dot(self._F, X, out=Xp)
+            np.subtract(self._q, Xp[0], out=self._innov)
+            np.multiply(self._kgain, self._innov, out=self._kx)
+            np.add(Xp, self._kx, out=X)
+            self._xi[3 * n:4 * n] = X[1]
+            self._xi[6 * n:7 * n] = X[2]
         if self.exo_id is not None:
             # the exo links' own inverse dynamics at the estimated velocity / acceleration;
             # the torque error's derivative above used the previous tick's tau_d
