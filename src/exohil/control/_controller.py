@@ -187,6 +187,8 @@ class ImpedanceController(Controller):
         # estimators
         # one Kalman bank, channels: [q for the law | q for the DOB | spring deflection]
         res_q = resolution_rad(p.encoder_lines)
+        # the transparent torque loop's opt-in constant-jerk Kalman (measurement variance)
+        self._tr_meas_var = res_q ** 2 * (1.0 / 12.0 + p.transparent_noise_counts ** 2)
         psd_dob = p.jerk_psd if p.dob_jerk_psd is None else p.dob_jerk_psd
         self.kf = KinematicKalman(
             3 * n, dt,
@@ -240,6 +242,7 @@ class ImpedanceController(Controller):
         P[K.P_TR_LOOP] = float(p.transparent_law == "torque_loop")
         P[K.P_TR_OMEGA] = p.transparent_omega_rad_s
         P[K.P_TR_ZETA] = p.transparent_zeta
+        P[K.P_TR_KAL] = float(p.transparent_accel_estimator == "kalman")
         self._coef_dt = -1.0
         # state
         self.reference = reference
@@ -312,6 +315,13 @@ class ImpedanceController(Controller):
                        if p.uf_highpass_rad_s > 0 else 0.0)
         P[K.P_TR_AV] = 1.0 - math.exp(-2.0 * math.pi * p.transparent_velocity_cutoff_hz * dt)
         P[K.P_TR_AA] = 1.0 - math.exp(-2.0 * math.pi * p.transparent_accel_cutoff_hz * dt)
+        fe = p.transparent_torque_rate_cutoff_hz
+        P[K.P_TR_AE] = (P[K.P_TR_AV] if fe is None
+                        else 1.0 - math.exp(-2.0 * math.pi * fe * dt))
+        if P[K.P_TR_KAL] != 0.0:
+            from exohil.sim.baseline_control import constant_jerk_gains
+            k = constant_jerk_gains(dt, p.transparent_snap_psd, self._tr_meas_var)
+            P[K.P_TR_K0:K.P_TR_K3 + 1] = k
         self._coef_dt = dt
 
     # ------------------------------------------------------------------ configuration

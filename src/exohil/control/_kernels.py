@@ -46,14 +46,19 @@ N_V = 13
  W_T2, W_QL, W_VL,
  # transparent torque loop: previous samples, filtered velocities of q, theta, e = tau_s -
  # tau_d, filtered acceleration of q, the previous tick's tau_d
- W_TPQ, W_TPT, W_TPE, W_TVQ, W_TVT, W_TVE, W_TAQ, W_TAUD) = range(24)
-N_W = 24
+ W_TPQ, W_TPT, W_TPE, W_TVQ, W_TVT, W_TVE, W_TAQ, W_TAUD,
+ # its opt-in constant-jerk Kalman state of q (transparent_accel_estimator="kalman")
+ W_TKQ, W_TKV, W_TKA, W_TKJ) = range(28)
+N_W = 28
 # P entries
 (P_L, P_QDLIM, P_DT_DM_A, P_DU_A, P_HP_A, P_W, P_WD, P_ACTIVE_TR, P_ALL_ACT, P_SCALE_KZ,
  P_INV_WNOM, P_KG, P_PHIZ, P_RATE_TERM, P_KT, P_AFF, P_UF_FF, P_HP_ON, P_DAMP, P_WALL_K,
  P_WALL_D, P_PENDING, P_RAMP_T, P_SWITCH_S, P_DU_STARTED, P_SATURATED, P_SCALE_KG,
- P_TR_LOOP, P_TR_STARTED, P_TR_AV, P_TR_AA, P_TR_OMEGA, P_TR_ZETA) = range(33)
-N_P = 33
+ P_TR_LOOP, P_TR_STARTED, P_TR_AV, P_TR_AA, P_TR_OMEGA, P_TR_ZETA,
+ # the torque loop's options: the edot coefficient (= P_TR_AV unless
+ # transparent_torque_rate_cutoff_hz is set), the constant-jerk Kalman flag and gains
+ P_TR_AE, P_TR_KAL, P_TR_K0, P_TR_K1, P_TR_K2, P_TR_K3) = range(39)
+N_P = 39
 
 # DOB buffer rows (DisturbanceObserver._W)
 D_A, D_ETA, D_TAU, D_B, D_R, D_T = range(6)
@@ -300,6 +305,13 @@ def transparent_loop(M, C, g, q, theta, tau_s, V, W, P, dt):  # noqa: N803
     ``theta`` and of ``e`` with the previous tick's ``tau_d``. Called every tick in every
     mode, so the filters are warm when a fault switches to transparent mode (the command
     itself only while transparent mode is active, ``P[P_ACTIVE_TR]``).
+
+    Options (``ControllerParams.transparent_*``, off by default): ``edot`` with its own
+    coefficient ``P_TR_AE`` (equal to ``P_TR_AV`` unless set); with ``P[P_TR_KAL]`` the
+    velocity and acceleration of ``q`` come from the steady-state constant-jerk Kalman
+    filter (state rows ``W_TKQ, W_TKV, W_TKA, W_TKJ``, gains ``P_TR_K0..3``;
+    :func:`exohil.sim.baseline_control.constant_jerk_gains`):
+    ``x- = F x``, ``x = x- + k (q - x-[0])``.
     """
     n = q.shape[0]
     pq, pt, pe = W[W_TPQ], W[W_TPT], W[W_TPE]
@@ -316,18 +328,39 @@ def transparent_loop(M, C, g, q, theta, tau_s, V, W, P, dt):  # noqa: N803
             vt[i] = 0.0
             ve[i] = 0.0
             aq[i] = 0.0
+            W[W_TKQ, i] = q[i]
+            W[W_TKV, i] = 0.0
+            W[W_TKA, i] = 0.0
+            W[W_TKJ, i] = 0.0
         P[P_TR_STARTED] = 1.0
-    al, be = P[P_TR_AV], P[P_TR_AA]
+    al, be, ale = P[P_TR_AV], P[P_TR_AA], P[P_TR_AE]
     inv = 1.0 / dt
+    kal = P[P_TR_KAL] != 0.0
+    h2 = 0.5 * dt * dt
+    h3 = dt * dt * dt / 6.0
+    k0, k1, k2, k3 = P[P_TR_K0], P[P_TR_K1], P[P_TR_K2], P[P_TR_K3]
     for i in range(n):
-        vn = (1.0 - al) * vq[i] + al * inv * (q[i] - pq[i])
-        aq[i] = (1.0 - be) * aq[i] + be * inv * (vn - vq[i])
-        vq[i] = vn
+        if kal:
+            xq, xv, xa, xj = W[W_TKQ, i], W[W_TKV, i], W[W_TKA, i], W[W_TKJ, i]
+            pq_ = xq + dt * xv + h2 * xa + h3 * xj
+            pv_ = xv + dt * xa + h2 * xj
+            pa_ = xa + dt * xj
+            r = q[i] - pq_
+            W[W_TKQ, i] = pq_ + k0 * r
+            W[W_TKV, i] = pv_ + k1 * r
+            W[W_TKA, i] = pa_ + k2 * r
+            W[W_TKJ, i] = xj + k3 * r
+            vq[i] = W[W_TKV, i]
+            aq[i] = W[W_TKA, i]
+        else:
+            vn = (1.0 - al) * vq[i] + al * inv * (q[i] - pq[i])
+            aq[i] = (1.0 - be) * aq[i] + be * inv * (vn - vq[i])
+            vq[i] = vn
         pq[i] = q[i]
         vt[i] = (1.0 - al) * vt[i] + al * inv * (theta[i] - pt[i])
         pt[i] = theta[i]
         e = tau_s[i] - taud[i]
-        ve[i] = (1.0 - al) * ve[i] + al * inv * (e - pe[i])
+        ve[i] = (1.0 - ale) * ve[i] + ale * inv * (e - pe[i])
         pe[i] = e
     # tau_d = M qdd + C qd + g at the new estimates
     _dot_mv(M, aq, taud)

@@ -298,6 +298,19 @@ class ControllerParams:
         Corners of the torque loop's filtered-difference velocity and acceleration
         estimates (TransparentController's defaults 40 / 15 Hz; :meth:`simulator` uses 50 Hz
         for the acceleration, as :func:`exohil.sim.simulate` does with knees only).
+    transparent_accel_estimator : {"difference", "kalman"}
+        Velocity / acceleration of ``q`` in the torque loop: ``"difference"`` (default,
+        the filtered differences above) or ``"kalman"`` (opt-in): a steady-state Kalman
+        filter of a constant-jerk model with white snap ``transparent_snap_psd``
+        ((rad/s^4)^2/Hz) and the joint encoder's measurement noise (``encoder_lines``,
+        0.3 counts), as ``TransparentController(accel_estimator="kalman")``. Less lag for
+        the same noise (docs/control.md, "Where the transparent cuff torque comes from").
+    transparent_snap_psd, transparent_noise_counts : float
+        White-snap spectral density of the ``"kalman"`` estimator and the joint encoder's
+        noise (counts RMS) in its measurement variance ``res^2 (1/12 + noise^2)``.
+    transparent_torque_rate_cutoff_hz : float or None
+        Corner of the torque error's filtered difference ``edot``; None (default) = the
+        velocity corner ``transparent_velocity_cutoff_hz`` (the earlier law).
     transparent_gain : float
         Force-feedback gain ``k_t`` of the ``"feedforward"`` transparent law.
     transparent_accel_ff : float
@@ -399,6 +412,10 @@ class ControllerParams:
     transparent_zeta: float = 0.7
     transparent_velocity_cutoff_hz: float = 40.0
     transparent_accel_cutoff_hz: float = 15.0
+    transparent_accel_estimator: str = "difference"
+    transparent_snap_psd: float = 2e6
+    transparent_noise_counts: float = 0.3
+    transparent_torque_rate_cutoff_hz: float | None = None
     transparent_gain: float = 2.0
     transparent_accel_ff: float = 0.0
     switch_s: float = 0.2
@@ -424,12 +441,14 @@ class ControllerParams:
         for name in ("zeta_bl", "beta", "deriv_T_s", "uf_rate_T_s", "jerk_psd",
                      "deflection_jerk_psd", "deflection_resolution_rad", "fixed_w",
                      "transparent_omega_rad_s", "transparent_zeta",
-                     "transparent_velocity_cutoff_hz", "transparent_accel_cutoff_hz"):
+                     "transparent_velocity_cutoff_hz", "transparent_accel_cutoff_hz",
+                     "transparent_snap_psd"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(f"ControllerParams.{name} must be finite and > 0, got {v}")
         for name in ("k_g", "phi_z", "w_tau_s", "transparent_gain", "transparent_accel_ff",
-                     "switch_s", "motor_damping", "uf_rate_ff", "uf_highpass_rad_s"):
+                     "switch_s", "motor_damping", "uf_rate_ff", "uf_highpass_rad_s",
+                     "transparent_noise_counts"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"ControllerParams.{name} must be finite and >= 0, "
@@ -442,6 +461,14 @@ class ControllerParams:
             a = np.asarray(self.K_v, dtype=float)
             if np.any(~np.isfinite(a)) or np.any(a < 0):
                 raise ParameterError(f"ControllerParams.K_v must be >= 0, got {a}")
+        if self.transparent_accel_estimator not in ("difference", "kalman"):
+            raise ParameterError(f"transparent_accel_estimator must be 'difference' or "
+                                 f"'kalman', got {self.transparent_accel_estimator!r}")
+        fe = self.transparent_torque_rate_cutoff_hz
+        if fe is not None and not (isinstance(fe, (int, float)) and math.isfinite(fe)
+                                   and fe > 0):
+            raise ParameterError(f"ControllerParams.transparent_torque_rate_cutoff_hz must "
+                                 f"be None or finite and > 0, got {fe!r}")
         if self.transparent_law not in ("torque_loop", "feedforward"):
             raise ParameterError(f"transparent_law must be 'torque_loop' or 'feedforward', "
                                  f"got {self.transparent_law!r}")
