@@ -189,6 +189,11 @@ class ImpedanceController(Controller):
         res_q = resolution_rad(p.encoder_lines)
         # the transparent torque loop's opt-in constant-jerk Kalman (measurement variance)
         self._tr_meas_var = res_q ** 2 * (1.0 / 12.0 + p.transparent_noise_counts ** 2)
+        self._tr_gains_nominal = None
+        if p.transparent_accel_estimator == "kalman":
+            from exohil.sim.baseline_control import constant_jerk_gains
+            self._tr_gains_nominal = constant_jerk_gains(dt, p.transparent_snap_psd,
+                                                         self._tr_meas_var)
         psd_dob = p.jerk_psd if p.dob_jerk_psd is None else p.dob_jerk_psd
         self.kf = KinematicKalman(
             3 * n, dt,
@@ -319,8 +324,13 @@ class ImpedanceController(Controller):
         P[K.P_TR_AE] = (P[K.P_TR_AV] if fe is None
                         else 1.0 - math.exp(-2.0 * math.pi * fe * dt))
         if P[K.P_TR_KAL] != 0.0:
+            # the torque loop's constant-jerk Kalman gains at this dt (the tick never
+            # raises: if the Riccati equation fails at an odd dt, the nominal dt's gains)
             from exohil.sim.baseline_control import constant_jerk_gains
-            k = constant_jerk_gains(dt, p.transparent_snap_psd, self._tr_meas_var)
+            try:
+                k = constant_jerk_gains(dt, p.transparent_snap_psd, self._tr_meas_var)
+            except (ParameterError, ValueError, ArithmeticError, np.linalg.LinAlgError):
+                k = self._tr_gains_nominal
             P[K.P_TR_K0:K.P_TR_K3 + 1] = k
         self._coef_dt = dt
 
