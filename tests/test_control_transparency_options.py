@@ -154,6 +154,17 @@ def test_options_on_the_two_implementations_agree():
     assert np.median(np.abs(D2 - U2)[ok]) > 0.02 * rms
 
 
+def test_interpreted_torque_loop_equals_the_compiled_one(monkeypatch):
+    """Without numba the same kernel runs as Python: with the options on, the same
+    commands (the Kalman branch is the same code in both)."""
+    if not K.HAVE_NUMBA:
+        pytest.skip("numba not installed: the kernels already run interpreted")
+    U1, _, _ = _run_both(KAL, KAL_P, 800)
+    monkeypatch.setattr(K, "transparent_loop", K.transparent_loop.py_func)
+    U2, _, _ = _run_both(KAL, KAL_P, 800)
+    np.testing.assert_allclose(U2, U1, rtol=0, atol=1e-11)
+
+
 def test_explicit_default_values_are_the_default_law():
     """``torque_rate_cutoff_hz`` equal to the velocity corner and ``accel_estimator=
     "difference"`` are the default law, bit for bit."""

@@ -56,7 +56,7 @@ from exohil.errors import ParameterError
 from exohil.runtime.interfaces import Controller, SensorFrame
 
 __all__ = ["TransparentController", "JointPD", "ZeroTorque", "constant_jerk_gains",
-           "ACCEL_ESTIMATORS"]
+           "constant_jerk_process_noise", "constant_jerk_transition", "ACCEL_ESTIMATORS"]
 
 #: acceleration estimators of :class:`TransparentController` (and of the controller's
 #: compiled torque loop, ``ControllerParams.transparent_accel_estimator``)
