@@ -238,36 +238,27 @@ def test_gain_function_refuses_bad_input():
 
 def test_options_lower_the_cuff_torque_on_the_simulator():
     """(~3 s) Wearer 1 of a 2-wearer cohort, 8 s walking (measured: cuff 0.70 -> 0.53 N*m,
-    motors off 3.24; fallback 0.68 -> 0.55 N*m, per-tick change p99 20.7 -> 8.6 N*m):
-    transparent with the options against the default TransparentController and the motors
-    off (the issue's ratio, cuff torque at the knees); then the fault fallback of the
-    controller with the same options: lower cuff torque, nothing at the torque limit, a
-    smoother command."""
-    import functools
-
-    import exohil.sim.session as session
-    from exohil.control._simstudy import fault_fallback, simulator_params
+    motors off 3.24; fallback 0.68 -> 0.55 N*m, per-tick change p99 20.7 -> 8.6 N*m): the
+    simulator's transparent law (the options, the default since they were measured) against
+    the earlier filtered-difference law (``transparent="difference"``) and the motors off
+    (the issue's ratio, cuff torque at the knees); then the fault fallback of the controller
+    with each law: lower cuff torque, nothing at the torque limit, a smoother command."""
+    from exohil.control._simstudy import fault_fallback, transparency, transparent_variant
     from exohil.data.cohort import generate_cohort
-    from exohil.sim import simulate
+    from exohil.sim.session import TRANSPARENT_OPTIONS
     ds = generate_cohort(2, 0, trials_per_task=1, cycles_per_trial=4)
-
-    def cuff(log):
-        k = log.t >= 2.0
-        c = [log.joints.index(j) for j in ("knee_l", "knee_r")]
-        return math.sqrt(np.mean(log.tau_int[k][:, c] ** 2))
-
-    off = cuff(simulate(ds, 1, "walking", "motors_off", seconds=8.0, seed=0))
-    default = cuff(simulate(ds, 1, "walking", "transparent", seconds=8.0, seed=0))
-    orig = session.TransparentController
-    session.TransparentController = functools.partial(orig, **KAL)
-    try:
-        opt = cuff(simulate(ds, 1, "walking", "transparent", seconds=8.0, seed=0))
-    finally:
-        session.TransparentController = orig
-    assert off / opt > 1.2 * (off / default), (off, default, opt)
-    r0 = fault_fallback(ds, 1, seconds=8.0, fault_at_s=3.0)["after_fault"]
-    r1 = fault_fallback(ds, 1, seconds=8.0, fault_at_s=3.0,
-                        params=simulator_params(None, None, **KAL_P))["after_fault"]
+    # the simulator's default is the options this file tests
+    assert TRANSPARENT_OPTIONS == {"accel_estimator": "kalman", "torque_rate_cutoff_hz": 100.0}
+    assert transparent_variant("kalman")[1].items() <= KAL_P.items()
+    new = transparency(ds, 1, seconds=8.0, seed=0)
+    old = transparency(ds, 1, seconds=8.0, seed=0, transparent="difference")
+    assert new["motors_off"] == old["motors_off"]
+    assert new["tau_int_ratio"] > 1.2 * old["tau_int_ratio"], (new, old)
+    r1 = fault_fallback(ds, 1, seconds=8.0, fault_at_s=3.0)
+    r0 = fault_fallback(ds, 1, seconds=8.0, fault_at_s=3.0, transparent="difference")
+    assert r1["transparent_accel_estimator"] == "kalman"
+    assert r0["transparent_accel_estimator"] == "difference"
+    r0, r1 = r0["after_fault"], r1["after_fault"]
     assert r1["faults"] == ["invalid_frame"]
     assert r1["limit_share"] < 0.005
     assert r1["cuff_rms_nm"] < 0.9 * r0["cuff_rms_nm"], (r0, r1)

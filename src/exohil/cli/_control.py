@@ -143,6 +143,11 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
         emit_json(res)
 
 
+_TRANSPARENT_HELP = ("Transparent law on the simulator: kalman (the default: constant-jerk "
+                     "Kalman acceleration, 100 Hz torque-rate corner) or difference (the "
+                     "earlier filtered differences).")
+
+
 @control_app.command("fallback")
 @handle_errors
 def control_fallback(cohort: Path | None = typer.Option(None, "--cohort",
@@ -156,6 +161,8 @@ def control_fallback(cohort: Path | None = typer.Option(None, "--cohort",
                                                     help="transparent_law: torque_loop | "
                                                          "feedforward (default: the "
                                                          "simulator preset's)."),
+                     transparent: str | None = typer.Option(None, "--transparent",
+                                                            help=_TRANSPARENT_HELP),
                      seed: int = typer.Option(0),
                      json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Fault fallback on the simulator: normative walking, one NaN knee reading, then the
@@ -164,10 +171,10 @@ def control_fallback(cohort: Path | None = typer.Option(None, "--cohort",
 
     params = simulator_params(**({} if law is None else {"transparent_law": law}))
     res = fault_fallback(_cohort(cohort), wearer, seconds=seconds, fault_at_s=fault_at,
-                         seed=seed, params=params)
+                         seed=seed, params=params, transparent=transparent)
     a, off, tr = res["after_fault"], res["motors_off"], res["transparent_baseline"]
     say(f"fault at {res['fault_at_s']:.3f} s ({', '.join(a['faults'])}), transparent law "
-        f"{res['transparent_law']}")
+        f"{res['transparent_law']} ({res['transparent_accel_estimator']} acceleration)")
     say(f"cuff torque RMS: before the fault {res['before_fault_cuff_rms_nm']:.2f} N*m, after "
         f"{a['cuff_rms_nm']:.2f}; motors off {off['cuff_rms_nm']:.2f}, transparent baseline "
         f"{tr['cuff_rms_nm']:.2f} (motors off / fallback "
@@ -188,6 +195,8 @@ def control_wearers(cohort: Path | None = typer.Option(None, "--cohort",
                                                        help="Comma-separated wearer "
                                                             "indices (default: all)."),
                     seconds: float = typer.Option(30.0, help="Seconds per run."),
+                    transparent: str | None = typer.Option(None, "--transparent",
+                                                           help=_TRANSPARENT_HELP),
                     seed: int = typer.Option(0),
                     json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """The issue-5 ratios (normative residual, observer error, transparency) per wearer of a
@@ -198,7 +207,8 @@ def control_wearers(cohort: Path | None = typer.Option(None, "--cohort",
     idx = None if wearers is None else [int(x) for x in _floats(wearers)]
     n = len(ds.wearers) if idx is None else len(idx)
     with progress_bar("wearers", n, show_progress(json)) as advance:
-        res = per_wearer(ds, idx, seconds=seconds, seed=seed, progress=advance)
+        res = per_wearer(ds, idx, seconds=seconds, seed=seed, progress=advance,
+                         transparent=transparent)
     say("| wearer | impedance residual | observer error | cuff torque off/on | "
         "tau_e off/on | saturated ticks | faults |")
     say("|---|---|---|---|---|---|---|")
@@ -242,6 +252,8 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
                       help="sim: preset (the simulator preset, K_v follows B) or actuator "
                            "(ControllerParams.for_actuator); default actuator with "
                            "--actuator, else preset."),
+                  transparent: str | None = typer.Option(None, "--transparent",
+                                                         help="sim: " + _TRANSPARENT_HELP),
                   json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Closed-loop metrics vs beta and B (tables of docs/control.md)."""
     from exohil.control._study import sweep
@@ -250,9 +262,10 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
     if plant not in ("sim", "testbed"):
         raise ParameterError(f"--plant must be sim or testbed, got {plant!r}")
     b, B = _floats(betas), _floats(inertias)
-    if plant != "sim" and (actuator is not None or gains is not None):
-        raise ParameterError("--actuator and --gains apply to --plant sim only (the testbed "
-                             "sweeps the rotor inertia with --B)")
+    if plant != "sim" and (actuator is not None or gains is not None
+                           or transparent is not None):
+        raise ParameterError("--actuator, --gains and --transparent apply to --plant sim only "
+                             "(the testbed sweeps the rotor inertia with --B)")
     if plant == "sim":
         from exohil.control._simstudy import sim_sweep
         secs = 30.0 if seconds is None else seconds
@@ -262,7 +275,8 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
         n_cases = len(B) if names is None else len(names)
         with progress_bar("beta x B", len(b) * n_cases, show_progress(json)) as advance:
             rows = sim_sweep(ds, b, B, seconds=secs, seed=seed, progress=advance,
-                             heel_strike_delay_s=hs_delay, actuators=names, gains=gains)
+                             heel_strike_delay_s=hs_delay, actuators=names, gains=gains,
+                             transparent=transparent)
         if names is None:
             say("| beta | B (kg m^2) | K_v | impedance residual | observer error | "
                 "transparent: tau_e off/on | cuff torque off/on | saturated ticks | faults |")

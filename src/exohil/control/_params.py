@@ -519,9 +519,14 @@ class ControllerParams:
         default sensor model; docs/control.md "Closed loop on the simulator"):
         ``K_z = 18``, ``beta = 100``, the known 1 ms sensor latency plus half a tick of
         zero-order hold predicted (``latency_s = 1.5e-3``), ``qdd_r_rate_term=False``,
-        the transparent SEA torque loop (``transparent_law="torque_loop"``, 50 Hz
-        acceleration corner: the earlier law oscillated at 39 Hz on the simulator, so a
-        fault made the robot heavier than switched off; ``exohil control fallback``),
+        the transparent SEA torque loop (``transparent_law="torque_loop"``: the earlier law
+        oscillated at 39 Hz on the simulator, so a fault made the robot heavier than
+        switched off; ``exohil control fallback``) with the constant-jerk Kalman
+        acceleration and a 100 Hz torque-rate corner (``transparent_accel_estimator=
+        "kalman"``, ``transparent_torque_rate_cutoff_hz=100``: after a fault the cuff
+        torque is 1/7.35 of motors off for W000 of the README cohort instead of 1/5.25 with
+        the 50 Hz filtered differences, ``transparent_accel_estimator="difference"``,
+        ``transparent_torque_rate_cutoff_hz=None``),
         a speed-limit margin (the fault at 1.25x the SEA's no-load speed, since the
         wearers' knees reach 97 % of it in normal walking), and ``K_z(t) = K_z w /
         w_nominal`` (``scale_K_z_with_w``: through a holding conflict with ``w`` held at
@@ -531,6 +536,8 @@ class ControllerParams:
         base = dict(K_z=18.0, beta=100.0, latency_s=1.5e-3, qdd_r_rate_term=False,
                     scale_K_z_with_w=True, scale_k_g_with_w=True,
                     transparent_law="torque_loop", transparent_accel_cutoff_hz=50.0,
+                    transparent_accel_estimator="kalman",
+                    transparent_torque_rate_cutoff_hz=100.0,
                     safety=SafetyParams(speed_limit_factor=1.25))
         base.update(kw)
         return cls(**base)

@@ -46,6 +46,24 @@ def simulator_params(sea=None, params: ControllerParams | None = None,
     return ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
 
 
+def transparent_variant(name: str | None) -> tuple[dict | None, dict]:
+    """The simulator's transparent law by name (``None``: the defaults):
+    ``(TransparentController options for simulate(mode="transparent"), the matching
+    ControllerParams fields for the impedance controller's transparent mode / fault
+    fallback)``. Names: :data:`exohil.sim.session.TRANSPARENT_VARIANTS` (``"kalman"``, the
+    default; ``"difference"``, the earlier law)."""
+    from exohil.errors import ParameterError
+    from exohil.sim.session import TRANSPARENT_VARIANTS
+    if name is None:
+        return None, {}
+    if name not in TRANSPARENT_VARIANTS:
+        raise ParameterError(f"transparent law must be one of {sorted(TRANSPARENT_VARIANTS)}, "
+                             f"got {name!r}")
+    opts = TRANSPARENT_VARIANTS[name]
+    return dict(opts), {"transparent_accel_estimator": opts["accel_estimator"],
+                        "transparent_torque_rate_cutoff_hz": opts["torque_rate_cutoff_hz"]}
+
+
 def _sea(B: float | None):
     from exohil.dynamics import SEAParams
     return SEAParams() if B is None else SEAParams(inertia_kgm2=float(B))
@@ -53,16 +71,18 @@ def _sea(B: float | None):
 
 def transparency(dataset, wearer=0, *, seconds: float = 30.0, seed: int = 0,
                  B: float | None = None, actuated=("knee_l", "knee_r"),
-                 skip_s: float = 2.0, sea=None) -> dict:
+                 skip_s: float = 2.0, sea=None, transparent: str | None = None) -> dict:
     """Transparent mode vs motors off: RMS of ``tau_e`` and of the cuff torque ``tau_int``
     on the actuated joints (N*m) and the ratios motors-off / transparent. ``sea``
-    (``SEAParams``) overrides ``B``."""
+    (``SEAParams``) overrides ``B``; ``transparent`` names the law
+    (:func:`transparent_variant`, default the simulator's)."""
     from exohil.sim import simulate
     out = {}
     sea = _sea(B) if sea is None else sea
+    opts, _ = transparent_variant(transparent)
     for mode in ("transparent", "motors_off"):
         log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed,
-                       sea=sea, actuated=actuated)
+                       sea=sea, actuated=actuated, transparent_options=opts)
         k = log.t >= log.t[0] + skip_s
         cols = [log.joints.index(j) for j in actuated]
         out[mode] = {"tau_e_rms_nm": _rms(log.tau_e[k][:, cols]),
@@ -93,7 +113,7 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
               params: ControllerParams | None = None,
               progress: Callable[[int], None] | None = None,
               actuators: Sequence[str] | None = None, gains: str | None = None,
-              **kw) -> list[dict]:
+              transparent: str | None = None, **kw) -> list[dict]:
     """Normative closed loop for every (beta, actuator) and transparency for every actuator.
 
     The actuators are the rotor inertias ``Bs`` (``SEAParams(inertia_kgm2=B)``, torque and
@@ -104,7 +124,8 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
     ``gains``: ``"preset"`` keeps the base's other gains, ``"actuator"`` re-derives them with
     :meth:`ControllerParams.for_actuator`; default ``"actuator"`` with ``actuators``, else
     ``"preset"`` (the former behaviour). ``**kw`` go to :func:`exohil.sim.simulate` (e.g.
-    ``heel_strike_delay_s=0``). Returns one row per (actuator, beta).
+    ``heel_strike_delay_s=0``); ``transparent`` names the transparent law of the
+    transparency columns (:func:`transparent_variant`). Returns one row per (actuator, beta).
     """
     from exohil.dynamics.sea import actuator_class
     from exohil.errors import ParameterError
@@ -118,7 +139,8 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
         base = simulator_params(sea, params)
         if gains == "actuator":
             base = ControllerParams.for_actuator(sea, base)
-        tr = transparency(dataset, seconds=seconds, seed=seed, sea=sea)
+        tr = transparency(dataset, seconds=seconds, seed=seed, sea=sea,
+                          transparent=transparent)
         for beta in betas:
             p = dataclasses.replace(base, beta=float(beta))
             m = closed_loop(dataset, seconds=seconds, seed=seed, sea=sea, params=p, **kw)
@@ -139,7 +161,7 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
 
 def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: float = 5.0,
                    seed: int = 0, params: ControllerParams | None = None,
-                   settle_s: float = 1.0, **kw) -> dict:
+                   settle_s: float = 1.0, transparent: str | None = None, **kw) -> dict:
     """What the wearer feels after a fault: normative walking, one NaN knee-angle reading at
     ``fault_at_s`` (a real invalid frame: the safety layer latches ``invalid`` and falls back
     to transparent mode for the rest of the run), against the same walk with the motors off
@@ -149,7 +171,9 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
     to the end (N*m), the share of those ticks at the torque limit, the command's RMS and
     its per-tick change (99th percentile and max, N*m), and the faults. ``params`` default
     :meth:`ControllerParams.simulator` with the SEA's motor damping (its
-    ``transparent_law``); ``**kw`` go to :func:`exohil.sim.simulate` (e.g. ``sea``).
+    ``transparent_law``); ``transparent`` names the transparent law of both the fallback and
+    the baseline (:func:`transparent_variant`, default the simulator's); ``**kw`` go to
+    :func:`exohil.sim.simulate` (e.g. ``sea``).
     """
     from exohil.errors import ParameterError
     from exohil.sim import simulate
@@ -157,7 +181,8 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
         raise ParameterError(f"need 0 < fault_at_s and fault_at_s + settle_s < seconds, got "
                              f"{fault_at_s}, {settle_s}, {seconds}")
     sea = kw.pop("sea", None) or _sea(None)
-    p = simulator_params(sea, params)
+    opts, law = transparent_variant(transparent)
+    p = simulator_params(sea, params, **law)
     from exohil.data import JOINTS
     act = tuple(kw.pop("actuated", ("knee_l", "knee_r")))
     bad = JOINTS.index(act[0])        # the plant's frames are in JOINTS order
@@ -174,7 +199,7 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
         log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
                        control_params=p if mode == "normative" else None,
                        score_fn=inject if mode == "normative" else None, actuated=act,
-                       **kw)
+                       transparent_options=opts, **kw)
         if tuple(log.joints) != tuple(JOINTS):     # the NaN went into JOINTS order
             raise ParameterError(f"fault_fallback expects frames in {JOINTS} order, the "
                                  f"plant has {log.joints}")
@@ -196,7 +221,10 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
                              "fault_at_s)")
     after = out.pop("normative")
     return {"wearer": wearer, "seconds": float(seconds), "fault_at_s": injected[0],
-            "transparent_law": p.transparent_law, "after_fault": after,
+            "transparent_law": p.transparent_law,
+            "transparent_accel_estimator": p.transparent_accel_estimator,
+            "transparent_torque_rate_cutoff_hz": p.transparent_torque_rate_cutoff_hz,
+            "after_fault": after,
             "before_fault_cuff_rms_nm": out.pop("before_fault_cuff_rms_nm"),
             "motors_off": out["motors_off"], "transparent_baseline": out["transparent"],
             "ratio_motors_off_to_fallback": out["motors_off"]["cuff_rms_nm"]
@@ -205,7 +233,8 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
 
 def per_wearer(dataset, wearers: Sequence[int] | None = None, *, seconds: float = 30.0,
                seed: int = 0, params: ControllerParams | None = None, sea=None,
-               progress: Callable[[int], None] | None = None, **kw) -> dict:
+               progress: Callable[[int], None] | None = None,
+               transparent: str | None = None, **kw) -> dict:
     """The three issue-5 ratios for each wearer of ``dataset`` (default: all), and their
     spread: does a number measured on wearer 0 hold for the others?
 
@@ -213,7 +242,8 @@ def per_wearer(dataset, wearers: Sequence[int] | None = None, *, seconds: float 
     :meth:`ControllerParams.simulator` with the SEA's motor damping) and
     :func:`transparency`. ``summary`` gives, per ratio, the median, min, max and the number
     of wearers meeting the issue's target (residual <= 0.20, observer error <= 0.15,
-    transparency >= 5x). ``**kw`` go to :func:`exohil.sim.simulate`.
+    transparency >= 5x). ``transparent`` names the transparent law
+    (:func:`transparent_variant`); ``**kw`` go to :func:`exohil.sim.simulate`.
     """
     from exohil.errors import ParameterError
     n_all = len(dataset.wearers)
@@ -228,7 +258,8 @@ def per_wearer(dataset, wearers: Sequence[int] | None = None, *, seconds: float 
     rows = []
     for w in wearers:
         m = closed_loop(dataset, w, seconds=seconds, seed=seed, sea=sea, params=p, **kw)
-        tr = transparency(dataset, w, seconds=seconds, seed=seed, sea=sea)
+        tr = transparency(dataset, w, seconds=seconds, seed=seed, sea=sea,
+                          transparent=transparent)
         rows.append({"wearer": w, "wearer_id": dataset.wearers[w].wearer_id, **m,
                      "transparent_tau_e_ratio": tr["tau_e_ratio"],
                      "transparent_tau_int_ratio": tr["tau_int_ratio"],

@@ -52,6 +52,18 @@ HOLD_SPEED_RAD_S = 0.2
 # 30 ms after the true heel strike (measured by the evaluation engineer, 2.8 % of a stride):
 # the controller's cycle reference is told so (exohil.control.CycleReference)
 HEEL_STRIKE_DETECTION_DELAY_S = 0.03
+#: The transparent-mode law the simulator builds (:class:`TransparentController` options):
+#: the constant-jerk Kalman acceleration and a 100 Hz torque-rate corner. On the README
+#: cohort's 10 wearers the knees' cuff torque falls to 1/6.24 of motors off (median; the
+#: earlier cascaded-difference law, ``TRANSPARENT_VARIANTS["difference"]``, 1/4.46), and the
+#: command's per-tick change p99 from 21.6 to 8.7 N*m (docs/control.md, "Transparent torque
+#: loop options"). ``ControllerParams.simulator()`` sets the same law for the impedance
+#: controller's transparent mode and fault fallback.
+TRANSPARENT_VARIANTS = {
+    "kalman": {"accel_estimator": "kalman", "torque_rate_cutoff_hz": 100.0},
+    "difference": {"accel_estimator": "difference", "torque_rate_cutoff_hz": None},
+}
+TRANSPARENT_OPTIONS = TRANSPARENT_VARIANTS["kalman"]
 
 
 @dataclass(eq=False)
@@ -310,14 +322,17 @@ def controller_for(mode, plant, dyn, wearer_dyn, sea, actuated, *, dataset=None,
                    dt=1e-3, period_s=1.0, reference=None, wearer_id=None,
                    control_params=None, control_model="exo",
                    heel_strike_delay_s=HEEL_STRIKE_DETECTION_DELAY_S,
-                   follow_heel_strikes=True):
+                   follow_heel_strikes=True, transparent_options=None):
     """The controller the simulator builds for one of its own sessions in ``mode``.
 
     The single place where :func:`simulate` (and every consumer that must build the same
     controller: the HIL simulator evaluator, the report's evaluation) constructs a controller.
 
     - ``"transparent"``: :class:`TransparentController` (gravity + inverse-dynamics
-      compensation of the exo links; 50 Hz acceleration cutoff with knees only, else 15 Hz);
+      compensation of the exo links) with ``transparent_options`` (default
+      :data:`TRANSPARENT_OPTIONS`: the constant-jerk Kalman acceleration; with
+      ``TRANSPARENT_VARIANTS["difference"]`` the earlier filtered differences, 50 Hz
+      acceleration cutoff with knees only, else 15 Hz);
     - ``"motors_off"``: :class:`ZeroTorque`;
     - any other mode of :data:`MODES`: ``exohil.control.build_controller(mode, ...)`` with the
       exo links' model for the observer (``control_model="exo"``; ``"full"`` = ``dyn``) and
@@ -336,10 +351,12 @@ def controller_for(mode, plant, dyn, wearer_dyn, sea, actuated, *, dataset=None,
         # knees only: a faster acceleration estimate for the B qdd compensation (measured,
         # see exohil.sim.baseline_control); with actuated hips the default 15 Hz is better
         knees_only = all(j.startswith("knee") for j in actuated)
+        opts = dict(TRANSPARENT_OPTIONS if transparent_options is None
+                    else transparent_options)
+        opts.setdefault("accel_cutoff_hz", 50.0 if knees_only else 15.0)
         return TransparentController(
             sea, plant.joints, actuated, exo_gravity=exo_gravity_function(dyn, wearer_dyn),
-            exo_inverse_dynamics=exo_inverse_dynamics_function(dyn, wearer_dyn),
-            accel_cutoff_hz=50.0 if knees_only else 15.0)
+            exo_inverse_dynamics=exo_inverse_dynamics_function(dyn, wearer_dyn), **opts)
     if mode == "motors_off":
         return ZeroTorque()
     try:
@@ -384,7 +401,7 @@ def simulate(dataset, wearer, task: str, mode: str = "transparent", *, conflict=
              reference=None, control_params=None, control_model: str = "exo",
              sensor_params: SensorParams | None = None, score_fn=None,
              heel_strike_delay_s: float = HEEL_STRIKE_DETECTION_DELAY_S,
-             progress=None) -> SimulationLog:
+             progress=None, transparent_options=None) -> SimulationLog:
     """Simulate ``seconds`` of ``wearer`` doing ``task`` in ``mode``.
 
     Parameters
@@ -450,6 +467,11 @@ def simulate(dataset, wearer, task: str, mode: str = "transparent", *, conflict=
         is passed to ``controller.set_score`` and the last one is logged as ``score``.
     progress : callable(int) or None
         Called with the number of periods done, now and then.
+    transparent_options : dict or None
+        :class:`TransparentController` options for ``mode="transparent"`` (default
+        :data:`TRANSPARENT_OPTIONS`; ``TRANSPARENT_VARIANTS["difference"]`` = the earlier
+        law). The impedance modes' own transparent law (fault fallback) is set by
+        ``control_params`` (``ControllerParams.transparent_*``).
     """
     if not isinstance(mode, str):
         raise ParameterError(f"mode must be a string, got {mode!r}")
@@ -519,7 +541,7 @@ def simulate(dataset, wearer, task: str, mode: str = "transparent", *, conflict=
             mode, plant, dyn, wearer_dyn, sea, plant.actuated, dataset=dataset, task=task,
             dt=dt, period_s=vw.period_s_, reference=reference, wearer_id=vw.wearer_id,
             control_params=control_params, control_model=control_model,
-            heel_strike_delay_s=heel_strike_delay_s)
+            heel_strike_delay_s=heel_strike_delay_s, transparent_options=transparent_options)
         ctrl.reset(frame)
     else:
         ctrl = None
