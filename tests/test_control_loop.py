@@ -126,7 +126,8 @@ _vals = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
 
 _FUZZ_PARAMS = {
     "default": None,
-    # the simulator preset: latency prediction, torque-loop transparent law, gap prediction
+    # the simulator preset: latency prediction, the torque-loop transparent law with its
+    # constant-jerk Kalman acceleration (gains re-solved at an odd dt), gap prediction
     "simulator": lambda: ControllerParams.simulator(motor_damping=0.1),
     # with the opt-in SEA-model estimator (its own Kalman state, command ring, envelope)
     "sea_model": lambda: ControllerParams.simulator(motor_damping=0.1,
@@ -139,7 +140,8 @@ _FUZZ_PARAMS = {
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(seq=st.lists(st.tuples(st.lists(_vals, min_size=6, max_size=6),
                               st.sampled_from([1e-3, 1e-3, 0.0, -0.5, 5.0, math.nan]),
-                              st.booleans(), st.sampled_from([1e-3, 1e-3, 0.0, math.inf])),
+                              st.booleans(),
+                              st.sampled_from([1e-3, 1e-3, 2e-3, 0.3, 0.0, math.inf])),
                     min_size=1, max_size=25),
        mode=st.sampled_from(["transparent", "normative", "fixed_impedance"]),
        params=st.sampled_from(sorted(_FUZZ_PARAMS)))

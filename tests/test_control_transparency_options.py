@@ -12,8 +12,6 @@ import math
 import numpy as np
 import pytest
 from _helpers import WalkingFrames
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from exohil.control import ControllerParams, build_controller
 from exohil.control import _kernels as K
@@ -250,6 +248,10 @@ def test_options_lower_the_cuff_torque_on_the_simulator():
     # the simulator's default is the options this file tests
     assert TRANSPARENT_OPTIONS == {"accel_estimator": "kalman", "torque_rate_cutoff_hz": 100.0}
     assert transparent_variant("kalman")[1].items() <= KAL_P.items()
+    p = ControllerParams.simulator()
+    assert (p.transparent_accel_estimator, p.transparent_torque_rate_cutoff_hz) == ("kalman",
+                                                                                100.0)
+    assert ControllerParams().transparent_accel_estimator == "difference"   # class default
     new = transparency(ds, 1, seconds=8.0, seed=0)
     old = transparency(ds, 1, seconds=8.0, seed=0, transparent="difference")
     assert new["motors_off"] == old["motors_off"]
@@ -265,38 +267,5 @@ def test_options_lower_the_cuff_torque_on_the_simulator():
     assert r1["du_p99_nm"] < 0.6 * r0["du_p99_nm"], (r0, r1)
 
 
-_vals = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
-                  st.floats(-3.0, 3.0), st.sampled_from([0.0, 1e300, -1e300, 1e-300]))
-
-
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seq=st.lists(st.tuples(st.lists(_vals, min_size=6, max_size=6),
-                              st.sampled_from([1e-3, 1e-3, 0.0, -0.5, 5.0, math.nan]),
-                              st.booleans(),
-                              st.sampled_from([1e-3, 1e-3, 2e-3, 0.3, 0.0, math.inf])),
-                    min_size=1, max_size=25),
-       mode=st.sampled_from(["transparent", "normative"]))
-def test_fuzz_with_the_options_outputs_finite_and_within_limits(seq, mode):
-    """The safety layer's guarantees hold with the options on (NaN, inf, huge values, odd
-    and stale time steps, invalid frames): the command is finite and within the limit."""
-    from _helpers import gait_cycle
-    dyn = TwoLinkLeg()
-    sea = {"K": 635.0, "B": 0.1, "torque_limit": 40.0, "speed_limit": 10.0}
-    ref = None if mode == "transparent" else gait_cycle(np.linspace(0, 2 * np.pi, 100))
-    ctl = build_controller(mode, dyn, sea, reference=ref,
-                           params=ControllerParams.simulator(motor_damping=0.1, **KAL_P))
-    frame = SensorFrame.zeros(2)
-    frame.q[:] = [0.2, 0.4]
-    ctl.reset(frame)
-    out = np.zeros(2)
-    t = 0.0
-    for vals, dt_t, valid, dt in seq:
-        t = t + dt_t
-        frame.t_s = t
-        frame.q[:] = vals[0:2]
-        frame.theta[:] = vals[2:4]
-        frame.tau_spring[:] = vals[4:6]
-        frame.valid = valid
-        ctl.step(frame, dt, out)
-        assert np.all(np.isfinite(out))
-        assert np.all(np.abs(out) <= 40.0)
+# (the safety fuzz with the options on is tests/test_control_loop.py's: its "simulator"
+# parameters are this law, and its time steps include odd ones, 2 ms and 0.3 s)
