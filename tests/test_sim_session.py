@@ -207,3 +207,17 @@ def test_cli_simulate_json_and_errors(cohort_file, tmp_path):
     res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--task", "running",
                               "--seconds", "1"])
     assert res.exit_code == 2
+    # --transparent names the law; the two laws give different transparent sessions
+    tau = {}
+    for law in ("kalman", "difference"):
+        res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--seconds", "3",
+                                  "--transparent", law, "--json"])
+        assert res.exit_code == 0, res.output
+        tau[law] = json.loads(res.stdout.strip().splitlines()[-1])["tau_int_rms_nm"]
+    res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--seconds", "3",
+                              "--json"])
+    assert json.loads(res.stdout.strip().splitlines()[-1])["tau_int_rms_nm"] == tau["kalman"]
+    assert tau["kalman"] != tau["difference"]
+    res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--seconds", "1",
+                              "--transparent", "moon"])
+    assert res.exit_code == 2 and "transparent law must be one of" in res.output

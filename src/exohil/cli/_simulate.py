@@ -46,6 +46,11 @@ def simulate_cmd(
                                  help="knees (default, the issue's setup) or all (the "
                                       "paper's robot: hips and knees)."),
     noise: bool = typer.Option(True, "--noise/--no-noise", help="Sensor noise and latency."),
+    transparent: str | None = typer.Option(
+        None, "--transparent",
+        help="Transparent law (--mode transparent and the impedance modes' fault fallback): "
+             "kalman (the default: constant-jerk Kalman acceleration) or difference (the "
+             "earlier filtered differences)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Simulate a wearer in the exoskeleton and record every signal to MCAP."""
@@ -57,12 +62,22 @@ def simulate_cmd(
                              f"{actuated!r}")
     if not (math.isfinite(seconds) and seconds > 0):
         raise ParameterError(f"--seconds must be > 0, got {seconds}")
+    opts, law = None, {}
+    if transparent is not None:
+        from exohil.control._simstudy import transparent_variant
+        opts, law = transparent_variant(transparent)
+    params = None
+    if law and mode not in ("transparent", "noexo", "motors_off"):
+        from exohil.control._simstudy import simulator_params
+        from exohil.dynamics import SEAParams
+        params = simulator_params(SEAParams(), **law)
     ds = Dataset.load(cohort)
     n_steps = int(round(seconds / 1e-3))
     with progress_bar("simulating", n_steps, enabled=show_progress(json_out)) as advance:
         log = simulate(ds, _wearer_arg(wearer), task, mode, conflict=conflict,
                        severity=severity, seconds=seconds, seed=seed, noise=noise,
-                       actuated=ACTUATED[actuated], progress=advance)
+                       actuated=ACTUATED[actuated], progress=advance,
+                       transparent_options=opts, control_params=params)
     write_s = None
     if out is not None:
         t0 = time.perf_counter()
