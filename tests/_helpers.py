@@ -42,3 +42,53 @@ class WalkingFrames:
         f.tau_spring[:] = self.tau[k]
         f.valid = True
         return f
+
+
+def exo_inverse_dynamics(dyn):
+    """``f(q, qd, qdd, out) = M qdd + C qd + g`` of ``dyn`` (the exo-link inverse dynamics a
+    :class:`~exohil.sim.baseline_control.TransparentController` takes)."""
+    n = dyn.n
+    M, C, g = np.zeros((n, n)), np.zeros((n, n)), np.zeros(n)
+
+    def f(q, qd, qdd, out):
+        dyn.M(q, out=M)
+        dyn.C(q, qd, out=C)
+        dyn.g(q, out=g)
+        out[:] = M @ qdd + C @ qd + g
+        return out
+    return f
+
+
+def run_transparent_laws(base_kw=None, params_kw=None, n_ticks: int = 1500):
+    """The compiled transparent torque loop (``ImpedanceController`` in transparent mode,
+    ``transparent_law="torque_loop"`` with ``params_kw``) and ``TransparentController`` (with
+    ``base_kw``) on the same synthetic walking frames of the 2-DoF testbed leg.
+
+    Returns the two command series (n_ticks - 301, n) after the 0.2 s start-up ramp and the
+    SEA's torque limit (N*m)."""
+    from exohil.control import ControllerParams, build_controller
+    from exohil.control._testbed import TwoLinkLeg
+    from exohil.dynamics import SEAParams
+    from exohil.sim.baseline_control import TransparentController
+    dyn = TwoLinkLeg(legs=2)
+    n = dyn.n
+    sea = SEAParams()
+    joints = tuple(f"j{i}" for i in range(n))
+    params = ControllerParams(motor_damping=sea.damping_nms_per_rad,
+                              transparent_law="torque_loop", **(params_kw or {}))
+    ctl = build_controller("transparent", dyn, sea, params=params)
+    base = TransparentController(sea, joints, joints,
+                                 exo_gravity=lambda q, out: dyn.g(q, out=out),
+                                 exo_inverse_dynamics=exo_inverse_dynamics(dyn),
+                                 **(base_kw or {}))
+    w = WalkingFrames(n_ticks, n, sea.K)
+    frame = w.fill(0)
+    ctl.reset(frame)
+    base.reset(frame)
+    u1, u2 = np.zeros(n), np.zeros(n)
+    U1, U2 = [], []
+    for k in range(1, len(w.t)):
+        w.fill(k)
+        U1.append(ctl.step(frame, 1e-3, u1).copy())
+        U2.append(base.step(frame, 1e-3, u2).copy())
+    return np.array(U1)[300:], np.array(U2)[300:], sea.torque_limit_nm

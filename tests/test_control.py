@@ -353,3 +353,23 @@ def test_gain_of_the_wrong_length_is_a_parameter_error():
     assert np.array_equal(_diag((1.0, 2.0), 2, "C_d"), [1.0, 2.0])
     with pytest.raises(ParameterError, match="one value per joint"):
         _diag((1.0, 2.0, 3.0), 2, "C_d")
+
+
+def test_polynomial_model_is_the_constant_acceleration_model_for_three_states():
+    """The one Kalman design of the loop (3 states: the impedance law's filter, 4: the
+    transparent torque loop's) against the constant-acceleration model written out."""
+    from exohil.control._filters import polynomial_kalman_gains, polynomial_model
+    from exohil.errors import ParameterError
+    dt, q = 1e-3, 1e4
+    F, Q = polynomial_model(dt, q, 3)
+    np.testing.assert_array_equal(F, [[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt],
+                                      [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(Q, q * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
+                                                [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                                                [dt**3 / 6, dt**2 / 2, dt]]), rtol=1e-14)
+    F4, _ = polynomial_model(dt, q, 4)
+    assert F4[0, 3] == pytest.approx(dt**3 / 6) and F4[1, 3] == pytest.approx(dt**2 / 2)
+    with pytest.raises(ParameterError):
+        polynomial_kalman_gains(dt, q, 1e-8, 1)
+    with pytest.raises(ParameterError):
+        polynomial_kalman_gains(math.inf, q, 1e-8, 3)

@@ -213,15 +213,20 @@ def _frames(n_ticks=600, seed=3):
     return q, th
 
 
-def test_controller_uses_the_sea_estimate_at_the_sea_joints_only():
-    ctl = _controller()
-    assert ctl.sea_kf is not None and list(ctl.sea_kf.idx) == [1, 3]
+def _started(**kw):
+    """:func:`_controller` reset on the first of :func:`_frames`: (ctl, q, theta, frame, out)."""
+    ctl = _controller(**kw)
     q, th = _frames()
     frame = SensorFrame.zeros(4)
     frame.q[:] = q[0]
     frame.theta[:] = th[0]
     ctl.reset(frame)
-    out = np.zeros(4)
+    return ctl, q, th, frame, np.zeros(4)
+
+
+def test_controller_uses_the_sea_estimate_at_the_sea_joints_only():
+    ctl, q, th, frame, out = _started()
+    assert ctl.sea_kf is not None and list(ctl.sea_kf.idx) == [1, 3]
     for k in range(1, 300):
         frame.t_s = k * 1e-3
         frame.q[:] = q[k]
@@ -242,13 +247,7 @@ def test_controller_uses_the_sea_estimate_at_the_sea_joints_only():
 
 
 def test_sea_model_tick_is_allocation_free(traced_growth):
-    ctl = _controller(sea_deflection_rate=True)
-    q, th = _frames()
-    frame = SensorFrame.zeros(4)
-    frame.q[:] = q[0]
-    frame.theta[:] = th[0]
-    ctl.reset(frame)
-    out = np.zeros(4)
+    ctl, q, th, frame, out = _started(sea_deflection_rate=True)
 
     def tick(k):
         i = k % q.shape[0]
@@ -269,13 +268,7 @@ def test_sea_model_predicts_through_a_short_stale_gap():
     """A 5-tick stale gap (SafetyParams.predict_through_gaps): the SEA model propagates
     its state with the held command instead of freezing, and the loop resumes unfaulted
     with finite commands within the limit."""
-    ctl = _controller()
-    q, th = _frames()
-    frame = SensorFrame.zeros(4)
-    frame.q[:] = q[0]
-    frame.theta[:] = th[0]
-    ctl.reset(frame)
-    out = np.zeros(4)
+    ctl, q, th, frame, out = _started()
 
     def feed(k):
         frame.q[:] = q[k]

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from _helpers import WalkingFrames
+from _helpers import WalkingFrames, exo_inverse_dynamics, run_transparent_laws
 
 from exohil.control import ControllerParams, build_controller
 from exohil.control import _kernels as K
@@ -99,55 +99,18 @@ def test_kalman_acceleration_of_a_cubic_is_exact_in_both_implementations():
     assert abs(diff._xi[6 * n] - qdd) > 1e-3 * abs(qdd)
 
 
-def _exo_id(dyn):
-    n = dyn.n
-    M, C, g = np.zeros((n, n)), np.zeros((n, n)), np.zeros(n)
-
-    def f(q, qd, qdd, out):
-        dyn.M(q, out=M)
-        dyn.C(q, qd, out=C)
-        dyn.g(q, out=g)
-        out[:] = M @ qdd + C @ qd + g
-        return out
-    return f
-
-
-def _run_both(base_kw, params_kw, n_ticks=1500):
-    dyn = TwoLinkLeg(legs=2)
-    n = dyn.n
-    sea = SEAParams()
-    joints = tuple(f"j{i}" for i in range(n))
-    params = ControllerParams(motor_damping=sea.damping_nms_per_rad,
-                              transparent_law="torque_loop", **params_kw)
-    ctl = build_controller("transparent", dyn, sea, params=params)
-    base = TransparentController(sea, joints, joints,
-                                 exo_gravity=lambda q, out: dyn.g(q, out=out),
-                                 exo_inverse_dynamics=_exo_id(dyn), **base_kw)
-    w = WalkingFrames(n_ticks, n, sea.K)
-    frame = w.fill(0)
-    ctl.reset(frame)
-    base.reset(frame)
-    u1, u2 = np.zeros(n), np.zeros(n)
-    U1, U2 = [], []
-    for k in range(1, len(w.t)):
-        w.fill(k)
-        U1.append(ctl.step(frame, 1e-3, u1).copy())
-        U2.append(base.step(frame, 1e-3, u2).copy())
-    return np.array(U1)[300:], np.array(U2)[300:], sea.torque_limit_nm
-
-
 def test_options_on_the_two_implementations_agree():
     """With the options on, the compiled torque loop and TransparentController give the
     same commands within the bounds of the default law's comparison; the options change
     the command (so the comparison is not of two copies of the default)."""
-    U1, U2, umax = _run_both(KAL, KAL_P)
+    U1, U2, umax = run_transparent_laws(KAL, KAL_P)
     inside = np.abs(U2) < umax
     assert inside.mean() > 0.8
     rms = math.sqrt(np.mean(U2[inside] ** 2))
     err = np.abs(U1 - U2)[inside]
     assert np.median(err) < 0.005 * rms, (np.median(err), rms)
     assert np.max(err) < 0.05 * rms, (np.max(err), rms)
-    D1, D2, _ = _run_both({}, {})
+    D1, D2, _ = run_transparent_laws({}, {})
     ok = inside & (np.abs(D2) < umax)
     assert np.median(np.abs(D2 - U2)[ok]) > 0.02 * rms
 
@@ -157,19 +120,20 @@ def test_interpreted_torque_loop_equals_the_compiled_one(monkeypatch):
     commands (the Kalman branch is the same code in both)."""
     if not K.HAVE_NUMBA:
         pytest.skip("numba not installed: the kernels already run interpreted")
-    U1, _, _ = _run_both(KAL, KAL_P, 800)
+    U1, _, _ = run_transparent_laws(KAL, KAL_P, 800)
     monkeypatch.setattr(K, "transparent_loop", K.transparent_loop.py_func)
-    U2, _, _ = _run_both(KAL, KAL_P, 800)
+    U2, _, _ = run_transparent_laws(KAL, KAL_P, 800)
     np.testing.assert_allclose(U2, U1, rtol=0, atol=1e-11)
 
 
 def test_explicit_default_values_are_the_default_law():
     """``torque_rate_cutoff_hz`` equal to the velocity corner and ``accel_estimator=
     "difference"`` are the default law, bit for bit."""
-    U0, B0, _ = _run_both({}, {}, 800)
-    U1, B1, _ = _run_both({"torque_rate_cutoff_hz": 40.0, "accel_estimator": "difference"},
-                          {"transparent_torque_rate_cutoff_hz": 40.0,
-                           "transparent_accel_estimator": "difference"}, 800)
+    U0, B0, _ = run_transparent_laws({}, {}, 800)
+    U1, B1, _ = run_transparent_laws(
+        {"torque_rate_cutoff_hz": 40.0, "accel_estimator": "difference"},
+        {"transparent_torque_rate_cutoff_hz": 40.0, "transparent_accel_estimator": "difference"},
+        800)
     np.testing.assert_array_equal(U0, U1)
     np.testing.assert_array_equal(B0, B1)
 
@@ -183,7 +147,7 @@ def test_tick_with_the_options_is_allocation_free(traced_growth):
                            params=ControllerParams(transparent_law="torque_loop", **KAL_P))
     base = TransparentController(sea, joints, joints,
                                  exo_gravity=lambda q, out: dyn.g(q, out=out),
-                                 exo_inverse_dynamics=_exo_id(dyn), **KAL)
+                                 exo_inverse_dynamics=exo_inverse_dynamics(dyn), **KAL)
     w = WalkingFrames(2400, n, sea.K)
     frame = w.fill(0)
     ctl.reset(frame)

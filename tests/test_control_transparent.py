@@ -7,45 +7,15 @@ import math
 
 import numpy as np
 import pytest
-from _helpers import WalkingFrames
+from _helpers import run_transparent_laws
 
-from exohil.control import ControllerParams, build_controller
-from exohil.control._testbed import TwoLinkLeg
+from exohil.control import ControllerParams
 from exohil.dynamics import SEAParams
 from exohil.errors import ParameterError
-from exohil.sim.baseline_control import TransparentController
 
 
 def test_torque_loop_equals_the_baseline_controller():
-    dyn = TwoLinkLeg(legs=2)
-    n = dyn.n
-    sea = SEAParams()
-    joints = tuple(f"j{i}" for i in range(n))
-    params = ControllerParams(motor_damping=sea.damping_nms_per_rad, transparent_law="torque_loop")
-    ctl = build_controller("transparent", dyn, sea, params=params)
-    M, C, g = np.zeros((n, n)), np.zeros((n, n)), np.zeros(n)
-
-    def exo_id(q, qd, qdd, out):
-        dyn.M(q, out=M)
-        dyn.C(q, qd, out=C)
-        dyn.g(q, out=g)
-        out[:] = M @ qdd + C @ qd + g
-        return out
-
-    base = TransparentController(sea, joints, joints, exo_gravity=lambda q, out: dyn.g(q, out=out),
-                                 exo_inverse_dynamics=exo_id)
-    w = WalkingFrames(1500, n, sea.K)
-    frame = w.fill(0)
-    ctl.reset(frame)
-    base.reset(frame)
-    u1, u2 = np.zeros(n), np.zeros(n)
-    U1, U2 = [], []
-    for k in range(1, len(w.t)):
-        w.fill(k)
-        U1.append(ctl.step(frame, 1e-3, u1).copy())
-        U2.append(base.step(frame, 1e-3, u2).copy())
-    U1, U2 = np.array(U1)[300:], np.array(U2)[300:]   # after the 0.2 s start-up ramp
-    umax = sea.torque_limit_nm
+    U1, U2, umax = run_transparent_laws()
     inside = np.abs(U2) < umax                         # the baseline does not clip
     assert inside.mean() > 0.8
     np.testing.assert_array_less(np.abs(U1), umax + 1e-12)

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from exohil.control import _kernels as K
-from exohil.control._filters import KinematicKalman
+from exohil.control._filters import KinematicKalman, polynomial_kalman_gains
 from exohil.control._observer import DisturbanceObserver
 from exohil.control._params import MODES, ControllerParams, SEASpec, sea_spec
 from exohil.control._references import ConstantReference, CycleReference, Reference
@@ -191,9 +191,8 @@ class ImpedanceController(Controller):
         self._tr_meas_var = res_q ** 2 * (1.0 / 12.0 + p.transparent_noise_counts ** 2)
         self._tr_gains_nominal = None
         if p.transparent_accel_estimator == "kalman":
-            from exohil.sim.baseline_control import constant_jerk_gains
-            self._tr_gains_nominal = constant_jerk_gains(dt, p.transparent_snap_psd,
-                                                         self._tr_meas_var)
+            self._tr_gains_nominal = polynomial_kalman_gains(dt, p.transparent_snap_psd,
+                                                             self._tr_meas_var, 4)
         psd_dob = p.jerk_psd if p.dob_jerk_psd is None else p.dob_jerk_psd
         self.kf = KinematicKalman(
             3 * n, dt,
@@ -326,9 +325,8 @@ class ImpedanceController(Controller):
         if P[K.P_TR_KAL] != 0.0:
             # the torque loop's constant-jerk Kalman gains at this dt (the tick never
             # raises: if the Riccati equation fails at an odd dt, the nominal dt's gains)
-            from exohil.sim.baseline_control import constant_jerk_gains
             try:
-                k = constant_jerk_gains(dt, p.transparent_snap_psd, self._tr_meas_var)
+                k = polynomial_kalman_gains(dt, p.transparent_snap_psd, self._tr_meas_var, 4)
             except (ParameterError, ValueError, ArithmeticError, np.linalg.LinAlgError):
                 k = self._tr_gains_nominal
             P[K.P_TR_K0:K.P_TR_K3 + 1] = k

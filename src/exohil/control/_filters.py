@@ -28,26 +28,59 @@ from exohil.control import _kernels as _K
 from exohil.errors import ParameterError
 
 
+def polynomial_model(dt: float, psd: float, n_states: int) -> tuple[np.ndarray, np.ndarray]:
+    r"""Transition ``F`` and process noise ``Q`` (n_states, n_states) of the integrated
+    white-noise model ``[x, x', ..., x^(n-1)]`` over ``dt``: the highest derivative is a
+    random walk driven by continuous white noise of spectral density ``psd`` (the
+    constant-acceleration model for 3 states, white jerk; constant-jerk for 4, white snap),
+    discretised exactly (van Loan):
+
+    .. math:: F_{ij} = \frac{\Delta t^{j-i}}{(j-i)!},\qquad
+              Q_{ij} = S \frac{\Delta t^{a+b+1}}{a!\,b!\,(a+b+1)},\ a = n-1-i,\ b = n-1-j
+    """
+    n = int(n_states)
+    F = np.zeros((n, n))
+    Q = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            F[i, j] = dt ** (j - i) / math.factorial(j - i) if j > i else 1.0
+        for j in range(n):
+            a, b = n - 1 - i, n - 1 - j
+            Q[i, j] = dt ** (a + b + 1) / (math.factorial(a) * math.factorial(b) * (a + b + 1))
+    return F, psd * Q
+
+
+def polynomial_kalman_gains(dt: float, psd: float, meas_var: float,
+                            n_states: int) -> np.ndarray:
+    """Steady-state Kalman gain (n_states,) of :func:`polynomial_model` with the first state
+    (the angle) measured with variance ``meas_var`` (rad^2): the prior covariance from the
+    filtering DARE, gain ``P H^T / (H P H^T + r)``. One tick is ``x- = F x``,
+    ``x = x- + k (meas - x-[0])``."""
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0
+               for v in (dt, psd, meas_var)) or int(n_states) < 2:
+        raise ParameterError(f"polynomial_kalman_gains needs finite dt, psd, meas_var > 0 and "
+                             f"n_states >= 2, got {dt!r}, {psd!r}, {meas_var!r}, {n_states!r}")
+    F, Q = polynomial_model(dt, psd, n_states)
+    H = np.zeros((1, int(n_states)))
+    H[0, 0] = 1.0
+    # Prior covariance P from the filtering DARE (dual of the control DARE).
+    P = solve_discrete_are(F.T, H.T, Q, np.array([[meas_var]]))
+    S = float((H @ P @ H.T)[0, 0]) + meas_var
+    k = (P @ H.T / S).ravel()
+    if not np.all(np.isfinite(k)):
+        raise ParameterError(f"polynomial_kalman_gains: the Riccati solution is not finite for "
+                             f"dt={dt}, psd={psd}, meas_var={meas_var}")
+    return k
+
+
 def kalman_gains(dt: float, jerk_psd: float, meas_var: float) -> np.ndarray:
     """Steady-state Kalman gain (3,) of the constant-acceleration model sampled at ``dt``.
 
     Process noise: continuous white jerk with spectral density ``jerk_psd``
     ((rad/s^3)^2 / Hz), discretised exactly (van Loan). Measurement: the angle with
-    variance ``meas_var`` (rad^2).
+    variance ``meas_var`` (rad^2). (:func:`polynomial_kalman_gains` with 3 states.)
     """
-    if not (dt > 0 and jerk_psd > 0 and meas_var > 0):
-        raise ParameterError(f"kalman_gains needs dt, jerk_psd, meas_var > 0, "
-                             f"got {dt}, {jerk_psd}, {meas_var}")
-    F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-    q = jerk_psd
-    Q = q * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
-                      [dt**4 / 8, dt**3 / 3, dt**2 / 2],
-                      [dt**3 / 6, dt**2 / 2, dt]])
-    H = np.array([[1.0, 0.0, 0.0]])
-    # Prior covariance P from the filtering DARE (dual of the control DARE).
-    P = solve_discrete_are(F.T, H.T, Q, np.array([[meas_var]]))
-    S = float((H @ P @ H.T)[0, 0]) + meas_var
-    return (P @ H.T / S).ravel()
+    return polynomial_kalman_gains(dt, jerk_psd, meas_var, 3)
 
 
 class KinematicKalman:

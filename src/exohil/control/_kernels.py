@@ -310,7 +310,7 @@ def transparent_loop(M, C, g, q, theta, tau_s, V, W, P, dt):  # noqa: N803
     coefficient ``P_TR_AE`` (equal to ``P_TR_AV`` unless set); with ``P[P_TR_KAL]`` the
     velocity and acceleration of ``q`` come from the steady-state constant-jerk Kalman
     filter (state rows ``W_TKQ, W_TKV, W_TKA, W_TKJ``, gains ``P_TR_K0..3``;
-    :func:`exohil.sim.baseline_control.constant_jerk_gains`):
+    :func:`exohil.control._filters.polynomial_kalman_gains`, 4 states):
     ``x- = F x``, ``x = x- + k (q - x-[0])``.
     """
     n = q.shape[0]

@@ -64,52 +64,26 @@ ACCEL_ESTIMATORS: tuple[str, ...] = ("difference", "kalman")
 
 
 def constant_jerk_process_noise(dt: float, snap_psd: float) -> np.ndarray:
-    """Process noise (4, 4) of the constant-jerk model over ``dt`` (exact, van Loan).
-
-    State ``[q, qd, qdd, qddd]``, continuous white snap of spectral density ``snap_psd``:
-
-    .. math:: Q_{ij} = S \\frac{\\Delta t^{7-i-j}}{(3-i)!\\,(3-j)!\\,(7-i-j)}
-    """
-    Q = np.empty((4, 4))
-    for i in range(4):
-        for j in range(4):
-            a, b = 3 - i, 3 - j
-            Q[i, j] = snap_psd * dt ** (a + b + 1) / (math.factorial(a) * math.factorial(b)
-                                                      * (a + b + 1))
-    return Q
+    """Process noise (4, 4) of the constant-jerk model ``[q, qd, qdd, qddd]`` over ``dt``,
+    continuous white snap of spectral density ``snap_psd`` (exact, van Loan):
+    :func:`exohil.control._filters.polynomial_model` with 4 states."""
+    from exohil.control._filters import polynomial_model
+    return polynomial_model(dt, snap_psd, 4)[1]
 
 
 def constant_jerk_transition(dt: float) -> np.ndarray:
     """Transition (4, 4) of the constant-jerk model ``[q, qd, qdd, qddd]`` over ``dt``."""
-    return np.array([[1.0, dt, 0.5 * dt * dt, dt ** 3 / 6.0],
-                     [0.0, 1.0, dt, 0.5 * dt * dt],
-                     [0.0, 0.0, 1.0, dt],
-                     [0.0, 0.0, 0.0, 1.0]])
+    from exohil.control._filters import polynomial_model
+    return polynomial_model(dt, 1.0, 4)[0]
 
 
 def constant_jerk_gains(dt: float, snap_psd: float, meas_var: float) -> np.ndarray:
-    """Steady-state Kalman gain (4,) of the constant-jerk model, angle measured.
-
-    Prior covariance from the filtering DARE (:func:`scipy.linalg.solve_discrete_are`),
-    gain ``P H^T / (H P H^T + r)`` with ``H = [1, 0, 0, 0]`` and ``r = meas_var`` (rad^2).
-    ``snap_psd`` in (rad/s^4)^2/Hz. The update of one tick is
-    ``x- = F x``, ``x = x- + k (q_meas - x-[0])``.
-    """
-    if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0
-               for v in (dt, snap_psd, meas_var)):
-        raise ParameterError(f"constant_jerk_gains needs finite dt, snap_psd, meas_var > 0, "
-                             f"got {dt!r}, {snap_psd!r}, {meas_var!r}")
-    from scipy.linalg import solve_discrete_are
-    F = constant_jerk_transition(dt)
-    H = np.array([[1.0, 0.0, 0.0, 0.0]])
-    P = solve_discrete_are(F.T, H.T, constant_jerk_process_noise(dt, snap_psd),
-                           np.array([[meas_var]]))
-    S = float(P[0, 0]) + meas_var
-    k = P[:, 0] / S
-    if not np.all(np.isfinite(k)):
-        raise ParameterError(f"constant_jerk_gains: the Riccati solution is not finite for "
-                             f"dt={dt}, snap_psd={snap_psd}, meas_var={meas_var}")
-    return k
+    """Steady-state Kalman gain (4,) of the constant-jerk model, angle measured with variance
+    ``meas_var`` (rad^2); ``snap_psd`` in (rad/s^4)^2/Hz. One tick is ``x- = F x``,
+    ``x = x- + k (q_meas - x-[0])``. :func:`exohil.control._filters.polynomial_kalman_gains`
+    with 4 states (the filter design lives once, beside the impedance law's 3-state one)."""
+    from exohil.control._filters import polynomial_kalman_gains
+    return polynomial_kalman_gains(dt, snap_psd, meas_var, 4)
 
 
 class _Differentiator:
