@@ -210,3 +210,51 @@ def test_bad_inputs_raise_parameter_errors():
         TemplateScore([1, 3], std_floor_nm=0.0)
     with pytest.raises(ParameterError):
         sim_hold_at_weight(None, 2.5)
+
+
+def test_causal_fir_features_are_causal_and_exact_on_a_quadratic():
+    """The FIR's rows hold only readings the controller has when it computes tick k (logged
+    up to k - 1): a target made of those readings is fitted exactly, one that needs the
+    reading of tick k itself is not; and the velocity of a quadratic, the closed form
+    2 c t + b at the tick, is reproduced to rounding from its past samples."""
+    from exohil.control.diagnose import causal_fir_features
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(600)
+    X = causal_fir_features(x, taps=4)
+    k = np.arange(4, 600)
+    ok = np.linalg.lstsq(X, x[k - 1] - x[k - 3], rcond=None)[0]
+    assert np.max(np.abs(X @ ok - (x[k - 1] - x[k - 3]))) < 1e-9
+    bad = np.linalg.lstsq(X, x[k] - x[k - 1], rcond=None)[0]
+    assert np.sqrt(np.mean((X @ bad - (x[k] - x[k - 1])) ** 2)) > 0.5
+    dt, c, b = 1e-3, 3.0, -0.7
+    t = np.arange(800) * dt
+    Xq = causal_fir_features(c * t ** 2 + b * t, rng.standard_normal(800), np.zeros(800),
+                             taps=5)
+    assert Xq.shape == (795, 4 + 5 + 5 + 1)
+    y = 2 * c * t[5:] + b
+    coef = np.linalg.lstsq(Xq, y, rcond=None)[0]
+    assert np.max(np.abs(Xq @ coef - y)) < 1e-7
+    with pytest.raises(ParameterError):
+        causal_fir_features(x, taps=1)
+
+
+def test_velocity_floor_matches_the_diagnosis_alignment():
+    """The controller's own velocity error in velocity_floor equals residual_diagnosis's
+    (the same run, the same alignment: two code paths); the FIR fitted on another wearer
+    scores the evaluated one; the evaluated wearer cannot be a training wearer."""
+    from exohil.control.diagnose import FIR_FEATURES, velocity_floor
+    from exohil.data.cohort import generate_cohort
+    ds = generate_cohort(2, 5, trials_per_task=2, cycles_per_trial=5)
+    f = velocity_floor(ds, 0, (1,), taps=20, seconds=4.5)
+    d = residual_diagnosis(ds, 0, seconds=4.5)
+    assert f["law"]["velocity_error_rms_rad_s"] == pytest.approx(
+        d["velocity_error_rms_rad_s"], rel=1e-12)
+    assert f["metrics"]["impedance_residual_ratio"] == pytest.approx(
+        d["metrics"]["impedance_residual_ratio"], rel=1e-12)
+    assert set(f["fir"]) == set(FIR_FEATURES)
+    for r in f["fir"].values():
+        for view in ("other_wearers", "same_wearer"):
+            assert np.isfinite(r[view]["velocity_error_rms_rad_s"])
+            assert r[view]["floor_pct"] > 0
+    with pytest.raises(ParameterError):
+        velocity_floor(ds, 0, (0,), taps=20, seconds=4.5)

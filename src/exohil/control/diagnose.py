@@ -187,6 +187,112 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     }
 
 
+FIR_FEATURES = ("q", "q+theta", "q+theta+u")
+
+
+def causal_fir_features(q_meas, theta_meas=None, u=None, taps: int = 100) -> np.ndarray:
+    """Design matrix of a causal linear velocity estimator for one joint.
+
+    Row ``r`` belongs to tick ``k = r + taps`` and holds what the controller has read when it
+    computes that tick's command (the frame of tick ``k`` is the reading logged at ``k - 1``):
+    ``q[k-1-i] - q[k-1]`` (``i = 1..taps-1``), then, if given, ``theta[k-1-i] - q[k-1]`` and
+    the commands ``u[k-1-i]`` (``i = 0..taps-1``), and a constant. Differences to the newest
+    angle make the estimate independent of where the joint is. Shape ``(T - taps, n_cols)``.
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+    q_meas = np.asarray(q_meas, dtype=float)
+    if not (isinstance(taps, (int, np.integer)) and 2 <= taps < q_meas.shape[0]):
+        from exohil.errors import ParameterError
+        raise ParameterError(f"causal_fir_features: taps must be an integer in 2..T-1, "
+                             f"got {taps!r}")
+
+    def past(x):   # row r: x[k-1], x[k-2], ..., x[k-taps] with k = r + taps
+        return sliding_window_view(np.asarray(x, dtype=float), taps)[:-1, ::-1]
+
+    Wq = past(q_meas)
+    cols = [Wq[:, 1:] - Wq[:, :1]]
+    if theta_meas is not None:
+        cols.append(past(theta_meas) - Wq[:, :1])
+    if u is not None:
+        cols.append(past(u))
+    cols.append(np.ones((Wq.shape[0], 1)))
+    return np.hstack(cols)
+
+
+def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int = 100,
+                   seconds: float = 30.0, seed: int = 0, params=None, sea=None,
+                   skip_s: float = 2.0) -> dict:
+    """How well *any* linear causal estimator could know the knee velocity on this loop.
+
+    Runs normative walking for ``wearer`` and each of ``train_wearers`` (same controller),
+    fits per knee by least squares a causal FIR (:func:`causal_fir_features`: the last
+    ``taps`` ms of the joint encoder, optionally the motor encoder and the commands) to the
+    *true* velocity of the training wearers, and evaluates it on ``wearer``, against the
+    controller's own latency-predicted velocity in the same alignment as
+    :func:`residual_diagnosis`. The FIR is an oracle a robot does not have (fitted to the
+    true velocity of the same loop), so its error is an estimate of the information floor
+    of these signals for linear estimators, not a shippable estimator; ``same_wearer`` fits
+    on the first half of ``wearer``'s own run and scores the second half. ``floor_pct`` is
+    ``RMS(w C_d (qd - qd_est)) / RMS(tau_e)``: the part of the issue's residual that the
+    velocity error alone would leave with a perfect torque loop and observer.
+    """
+    from exohil.control._simstudy import default_cohort, simulator_params
+    from exohil.dynamics import SEAParams
+    from exohil.errors import ParameterError
+    from exohil.sim import simulate
+    if wearer in tuple(train_wearers) or not tuple(train_wearers):
+        raise ParameterError("velocity_floor: train_wearers must be non-empty and exclude "
+                             f"the evaluated wearer {wearer!r}")
+    ds = default_cohort() if dataset is None else dataset
+    sea = SEAParams() if sea is None else sea
+    params = simulator_params(sea, params)
+
+    def run(w, probe=None):
+        return simulate(ds, w, "walking", "normative", seconds=seconds, seed=seed, sea=sea,
+                        control_params=params, score_fn=probe)
+
+    probe = _Probe()
+    log = run(wearer, probe)
+    vh = probe.arrays(log.t.shape[0], len(log.joints))[0]
+    act = [log.joints.index(j) for j in log.meta["actuated"]]
+    train = [run(w) for w in train_wearers]
+
+    def design(lg, j, kind):
+        th = lg.theta_meas[:, j] if "theta" in kind else None
+        u = lg.u[:, j] if kind.endswith("+u") else None
+        X = causal_fir_features(lg.q_meas[:, j], th, u, taps)
+        keep = lg.t[taps:] >= lg.t[0] + skip_s
+        return X[keep], lg.qd[taps:, j][keep], keep
+
+    keep_all = log.t >= log.t[0] + skip_s
+    w_cd = log.w[:, None] * np.asarray(probe.ctrl.Cd)[None, :]
+    den = _rms(log.tau_int[keep_all][:, act])
+
+    def report(err_cols, wcd):
+        e = np.column_stack(err_cols)
+        return {"velocity_error_rms_rad_s": _rms(e), "floor_pct": 100.0 * _rms(wcd * e) / den}
+
+    law = [(log.qd - vh)[keep_all][:, j] for j in act]
+    out = {"taps": int(taps), "train_wearers": [int(w) for w in train_wearers],
+           "tau_e_rms_nm": den, "law": report(law, w_cd[keep_all][:, act]), "fir": {}}
+    for kind in FIR_FEATURES:
+        cross, same, wcd_same = [], [], None
+        for j in act:
+            Xs, ys = zip(*[design(lg, j, kind)[:2] for lg in train])
+            coef = np.linalg.lstsq(np.vstack(Xs), np.concatenate(ys), rcond=None)[0]
+            X, y, keep = design(log, j, kind)
+            cross.append(y - X @ coef)
+            h = X.shape[0] // 2
+            c2 = np.linalg.lstsq(X[:h], y[:h], rcond=None)[0]
+            same.append(y[h:] - X[h:] @ c2)
+            wcd_t = w_cd[taps:][keep][:, act]
+        out["fir"][kind] = {"other_wearers": report(cross, wcd_t),
+                            "same_wearer": report(same, wcd_t[h:])}
+    out["metrics"] = {k: log.metrics[k] for k in ("impedance_residual_ratio",
+                                                  "dob_error_ratio")}
+    return out
+
+
 def format_diagnosis(d: dict) -> str:
     """A fixed-width table of :func:`residual_diagnosis`'s result."""
     e = d["band_edges_hz"]
@@ -260,6 +366,14 @@ def main(argv=None) -> int:
                     help="a cohort file (exohil cohort generate); default: the documented "
                          "1-wearer cohort")
     ap.add_argument("--wearer", type=int, default=0)
+    ap.add_argument("--velocity-floor", action="store_true",
+                    help="instead: the linear causal velocity estimate's floor on this loop "
+                         "(least-squares FIR on the encoders, fitted to the true velocity of "
+                         "--train-wearers, scored on --wearer)")
+    ap.add_argument("--train-wearers", default="1,2,3",
+                    help="with --velocity-floor: comma-separated wearer indices")
+    ap.add_argument("--taps", type=int, default=100,
+                    help="with --velocity-floor: FIR length (ticks)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     from exohil.control._params import ControllerParams
@@ -316,6 +430,11 @@ def main(argv=None) -> int:
     if a.cohort is not None:
         from exohil.data import Dataset
         ds = Dataset.load(a.cohort)
+    if a.velocity_floor:
+        tw = tuple(int(x) for x in a.train_wearers.split(",") if x.strip())
+        print(json.dumps(velocity_floor(ds, a.wearer, tw, taps=a.taps, seconds=a.seconds,
+                                        seed=a.seed, params=p, sea=sea)))
+        return 0
     d = residual_diagnosis(ds, a.wearer, seconds=a.seconds, seed=a.seed,
                            heel_strike_delay_s=a.heel_strike_delay, params=p, sea=sea,
                            sensor_params=sensors)
