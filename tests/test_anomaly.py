@@ -285,7 +285,7 @@ def test_save_load_round_trip(trained, tmp_path):
     assert back.spec == trained.spec
     with np.load(path, allow_pickle=False) as z:          # plain arrays only
         meta = json.loads(str(z["meta"]))
-    assert meta["format_version"] == 1
+    assert meta["format_version"] == 2
     assert meta["channels"] == list(SPEC.channels)
 
 
@@ -354,3 +354,61 @@ def test_channel_weighting_is_a_weighted_mean_of_channel_errors(trained, tmp_pat
     got = [sc.score for k in range(ph.size) if sc.push(tau[k], q[k], ph[k])]
     want = back.score_samples(make_windows(build_features(tau, q, ph, SPEC), SPEC))
     np.testing.assert_allclose(got, want, rtol=1e-9)
+
+
+# --- pooled score (score_pool_s) -----------------------------------------------------------
+def test_pooled_score_is_the_largest_run_mean_of_the_squared_errors(trained):
+    """score_pool_s: the streaming (one window) and batch paths of NumpyVAE against a direct
+    loop over the runs of k rows of the squared errors; k = the whole window is eq. (s)."""
+    from exohil.learning._anomaly_vae import NumpyVAE
+    X = windows(SPEC, seed=31, seconds=10, amp=0.7)
+    Xn = trained._normalise(X)
+    P, C = SPEC.n_points, SPEC.n_channels
+    e = NumpyVAE(trained.weights_).squared_errors(Xn).reshape(-1, P, C)
+    for k in (1, 2, P // 2, P):
+        net = NumpyVAE(trained.weights_, pool=(P, k))
+        want = np.array([max(e[i, a:a + k].mean() for a in range(P - k + 1))
+                         for i in range(len(e))])
+        np.testing.assert_allclose(net.score_batch(Xn), want, rtol=1e-12)
+        np.testing.assert_allclose([net.score(x) for x in Xn], want, rtol=1e-12)
+    np.testing.assert_allclose(NumpyVAE(trained.weights_, pool=(P, P)).score_batch(Xn),
+                               NumpyVAE(trained.weights_).score_batch(Xn), rtol=1e-12)
+    with pytest.raises(ValueError):
+        NumpyVAE(trained.weights_, pool=(P, P + 1))
+
+
+def test_score_pool_s_detector_round_trip_and_old_files(trained, tmp_path):
+    """A pooled detector scores through the pooled path, saves and loads it; a bad duration
+    is refused when the detector is made; a format-1 file (no score_pool_s) loads with the
+    whole-window score it was made with."""
+    import copy
+    dt_block = 1.0 / SPEC.feature_rate_hz
+    for bad in (0.0, dt_block / 2, SPEC.window_s + dt_block, float("nan"), "0.1"):
+        with pytest.raises(ParameterError):
+            VAEDetector(SPEC, score_pool_s=bad)
+    pooled = copy.deepcopy(trained)
+    pooled.score_pool_s = 2 * dt_block
+    pooled._set_weights(pooled.channel_weights_)
+    X = windows(SPEC, seed=32, seconds=10, amp=0.7)
+    s = pooled.score_samples(X)
+    assert np.all(s >= trained.score_samples(X) - 1e-12)   # a max of run means >= the mean
+    path = tmp_path / "pooled.npz"
+    pooled.save(path)
+    back = load_detector(path, expect=SPEC)
+    assert back.score_pool_s == pytest.approx(2 * dt_block)
+    np.testing.assert_array_equal(back.score_samples(X), s)
+    plain = tmp_path / "plain.npz"
+    trained.save(plain)
+    with np.load(plain, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"]))
+    meta["format_version"] = 1
+    del meta["params"]["score_pool_s"]
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / "v1.npz", **arrays)
+    old = load_detector(tmp_path / "v1.npz", expect=SPEC)
+    assert old.score_pool_s is None
+    np.testing.assert_array_equal(old.score_samples(X), trained.score_samples(X))
+    _rewrite(path, tmp_path / "badpool.npz", params={**meta["params"], "score_pool_s": 99.0})
+    with pytest.raises(FormatError):
+        load_detector(tmp_path / "badpool.npz")

@@ -43,7 +43,19 @@ def det():
     return VAEDetector(SPEC, hidden=16, latent=3, epochs=10, batch_size=64).fit(X)
 
 
-def test_stream_equals_batch(det):
+@pytest.fixture(scope="module")
+def pooled(det):
+    """The same network scored as the largest mean over 0.1 s runs (score_pool_s)."""
+    import copy
+    d = copy.deepcopy(det)
+    d.score_pool_s = 0.1
+    d._set_weights(d.channel_weights_)
+    return d
+
+
+@pytest.mark.parametrize("which", ["det", "pooled"])
+def test_stream_equals_batch(which, request):
+    det = request.getfixturevalue(which)
     tau, q, ph = stream(437, seed=1)
     got = push_stream(det.streaming_scorer(0.01), tau, q, ph)
     want = det.score_samples(make_windows(build_features(tau, q, ph, SPEC), SPEC))
@@ -107,12 +119,14 @@ def test_stream_mismatch_is_refused(det):
         StreamingScorer(det, 0.01, inputs="torque")
 
 
-def test_no_allocation_per_update_after_warm_up():
+@pytest.mark.parametrize("pool_s", [None, 0.1])
+def test_no_allocation_per_update_after_warm_up(pool_s):
     # A window of 50 points x 6 channels: any copy of it would be a 2400-byte array.
     spec = WindowSpec(window_s=1.0, stride_s=0.2, sample_rate_hz=100.0, feature_rate_hz=50.0)
     tau, q, ph = stream(2400, seed=4)
     X = make_windows(build_features(tau, q, ph, spec), spec)
-    sc = VAEDetector(spec, hidden=16, latent=3, epochs=2).fit(X).streaming_scorer(0.01)
+    sc = VAEDetector(spec, hidden=16, latent=3, epochs=2, score_pool_s=pool_s).fit(
+        X).streaming_scorer(0.01)
     rows = [(tau[k].copy(), q[k].copy(), float(ph[k])) for k in range(2400)]
     tracemalloc.start()
     try:

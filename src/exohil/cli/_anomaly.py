@@ -32,12 +32,17 @@ def train_anomaly(
                                  "(default) | torque+angle | none (the paper's raw windows). "
                                  "The model carries the cohort's pooled template; "
                                  "calibrate_wearer_stream replaces it per wearer."),
+    score_pool_s: float | None = typer.Option(
+        None, "--score-pool-s", help="Score = the largest mean squared error over runs of "
+        "this length (s) inside a window (default: the benchmark's, "
+        "anomaly_bench.SCORE_POOL_S); 0 = the window's mean squared error, eq. (s)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Train the VAE conflict detector on normal recordings of a cohort (all five tasks)."""
     from exohil.data import Dataset
-    from exohil.learning.anomaly_bench import train_anomaly_model
+    from exohil.learning.anomaly_bench import SCORE_POOL_S, train_anomaly_model
 
+    pool = SCORE_POOL_S if score_pool_s is None else (score_pool_s or None)
     ds = Dataset.load(cohort)
     n = len(ds.wearer_ids) * 5 + epochs
     with progress_bar("train anomaly", n, show_progress(json_)) as adv:
@@ -45,7 +50,8 @@ def train_anomaly(
                                            stride_s=stride_s, feature_rate_hz=feature_rate_hz,
                                            seconds=seconds, epochs=epochs, seed=seed,
                                            source=source, progress=adv, mode=mode,
-                                           torque=torque, template=template)
+                                           torque=torque, template=template,
+                                           score_pool_s=pool)
     det.save(out)
     summary["model"] = str(out)
     if json_:
@@ -85,6 +91,10 @@ def benchmark_anomaly(
     held_out: int | None = typer.Option(
         None, "--held-out", help="Held-out wearers of the benchmark (default 6; the cohort "
         "is then drawn with n_train + N wearers, a different draw). Not with --validate."),
+    score_pool_s: float | None = typer.Option(
+        None, "--score-pool-s", help="Score of the 1 s detectors: the largest mean squared "
+        "error over runs of this length (s) inside the window (default: "
+        "anomaly_bench.SCORE_POOL_S); 0 = the window's mean squared error, eq. (s)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines.
@@ -110,6 +120,8 @@ def benchmark_anomaly(
         cfg = replace(cfg, window_s=window_s)
     if short_window_s is not None:
         cfg = replace(cfg, short_window_s=short_window_s)
+    if score_pool_s is not None:
+        cfg = replace(cfg, score_pool_s=score_pool_s or None)
     if held_out is not None:
         if validate:
             raise ParameterError("--held-out sets the benchmark's held-out wearers; "

@@ -276,9 +276,9 @@ def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int
     out = {"taps": int(taps), "train_wearers": [int(w) for w in train_wearers],
            "tau_e_rms_nm": den, "law": report(law, w_cd[keep_all][:, act]), "fir": {}}
     for kind in FIR_FEATURES:
-        cross, same, wcd_same = [], [], None
+        cross, same = [], []
         for j in act:
-            Xs, ys = zip(*[design(lg, j, kind)[:2] for lg in train])
+            Xs, ys = zip(*[design(lg, j, kind)[:2] for lg in train], strict=True)
             coef = np.linalg.lstsq(np.vstack(Xs), np.concatenate(ys), rcond=None)[0]
             X, y, keep = design(log, j, kind)
             cross.append(y - X @ coef)

@@ -178,14 +178,28 @@ def net_from_weights(weights: dict[str, np.ndarray]) -> VAENet:
     return net
 
 
+def pooled_mean_max(per_row: np.ndarray, k: int) -> np.ndarray:
+    """Largest mean over runs of ``k`` consecutive rows: ``per_row`` (n, P) -> (n,)."""
+    c = np.cumsum(per_row, axis=1)
+    c = np.concatenate([np.zeros((c.shape[0], 1)), c], axis=1)
+    return (c[:, k:] - c[:, :-k]).max(axis=1) / k
+
+
 class NumpyVAE:
     """Deterministic score path of a trained VAE in numpy, one window at a time, no allocation.
 
     ``score(x)`` encodes ``x`` (d_in,) to ``mu``, decodes ``mu`` and returns the mean squared
     reconstruction error (eq. (s)); every intermediate lives in a buffer made here.
+
+    ``pool = (n_points, k)`` (optional; a departure from eq. (s), see
+    ``VAEDetector.score_pool_s``): the flattened window is time-major, ``n_points`` rows of
+    ``d_in / n_points`` channels, and the score is the largest mean squared error over the
+    ``n_points - k + 1`` runs of ``k`` consecutive rows instead of the mean over the whole
+    window (``k = n_points`` gives eq. (s) again).
     """
 
-    def __init__(self, weights: dict[str, np.ndarray], element_scale: np.ndarray | None = None):
+    def __init__(self, weights: dict[str, np.ndarray], element_scale: np.ndarray | None = None,
+                 pool: tuple[int, int] | None = None):
         self.w = {k: np.ascontiguousarray(weights[k], dtype=np.float64) for k in WEIGHT_NAMES}
         n_in, hidden = self.w["enc_w"].shape
         latent = self.w["mu_w"].shape[1]
@@ -198,6 +212,19 @@ class NumpyVAE:
         self._mu = np.empty(latent)
         self._h2 = np.empty(hidden)
         self._xhat = np.empty(n_in)
+        self.pool = None
+        if pool is not None:
+            P, k = (int(v) for v in pool)
+            if not (P >= 1 and n_in % P == 0 and 1 <= k <= P):
+                raise ValueError(f"NumpyVAE: pool (n_points={P}, k={k}) does not fit {n_in} "
+                                 "inputs (need n_inputs % n_points == 0, 1 <= k <= n_points)")
+            self.pool = (P, k)
+            self._rows = self._xhat.reshape(P, n_in // P)      # a view: time x channel
+            self._per_row = np.empty(P)
+            self._csum = np.zeros(P + 1)                        # csum[0] stays 0
+            self._run = np.empty(P - k + 1)
+            self._hi, self._lo = self._csum[k:], self._csum[:P - k + 1]
+            self._pool_den = float(k * (n_in // P))
 
     def score(self, x: np.ndarray) -> float:
         """Score of one normalised flattened window ``x`` (d_in,), unchecked."""
@@ -216,7 +243,13 @@ class NumpyVAE:
         np.subtract(xhat, x, out=xhat)
         if self._scale is not None:
             np.multiply(xhat, self._scale, out=xhat)
-        return float(np.dot(xhat, xhat)) / self.n_inputs
+        if self.pool is None:
+            return float(np.dot(xhat, xhat)) / self.n_inputs
+        np.multiply(xhat, xhat, out=xhat)
+        np.add.reduce(self._rows, axis=1, out=self._per_row)
+        np.cumsum(self._per_row, out=self._csum[1:])
+        np.subtract(self._hi, self._lo, out=self._run)
+        return float(self._run.max()) / self._pool_den
 
     def squared_errors(self, x: np.ndarray) -> np.ndarray:
         """Unscaled squared reconstruction errors (n, d_in) of windows ``x`` (n, d_in)."""
@@ -232,4 +265,7 @@ class NumpyVAE:
         e = self.squared_errors(x)
         if self._scale is not None:
             e *= self._scale ** 2
-        return np.mean(e, axis=1)
+        if self.pool is None:
+            return np.mean(e, axis=1)
+        return pooled_mean_max(e.reshape(e.shape[0], self.pool[0], -1).sum(axis=2),
+                               self.pool[1]) / (e.shape[1] // self.pool[0])

@@ -78,9 +78,13 @@ TEMPLATE_STD_FLOOR_NM = 0.3
 TEMPLATE_STD_FLOOR_RAD = 0.01
 _TWO_PI = 2.0 * math.pi
 _SAVED_PARAMS = ("hidden", "latent", "epochs", "batch_size", "lr", "beta", "seed",
-                 "validation_fraction", "channel_weighting")
+                 "validation_fraction", "channel_weighting", "score_pool_s")
+#: Saved parameters that older model files lack, with the value they had then.
+_PARAM_DEFAULTS_V1 = {"score_pool_s": None}
 MODEL_FORMAT = "exohil-anomaly-vae"
-MODEL_FORMAT_VERSION = 1
+#: 2: ``score_pool_s`` (format 1 files are read, with the plain window MSE they were made with)
+MODEL_FORMAT_VERSION = 2
+_READABLE_FORMAT_VERSIONS = (1, 2)
 QUANTILE_LEVELS: tuple[float, ...] = (0.5, 0.9, 0.95, 0.99, 0.999)
 #: Fewest normal windows :meth:`VAEDetector.calibrate_wearer` accepts.
 MIN_CALIBRATION_WINDOWS = 10
@@ -765,6 +769,14 @@ class VAEDetector(_WindowDetector):
         Gaussian decoder with a per-channel variance; a departure that stops channels with a
         large irreducible error (quantised spring torque, the phase) from drowning the
         others. Stored in the model file; the streaming scorer applies it too.
+    score_pool_s : float or None
+        None (default): s is the mean squared error over the whole window, eq. (s).
+        A duration (s, a whole number of ``1 / spec.feature_rate_hz`` blocks, at most the
+        window): s is the *largest* mean squared error over the runs of that many seconds
+        inside the window (every start, one block apart). A departure from eq. (s) for
+        conflicts shorter than the window: a 0.3 s stumble fills a third of a 1 s window,
+        and the window mean dilutes its error by three (chosen on validation, see
+        docs/anomaly.md). Stored in the model file; the streaming scorer applies it too.
 
     Fitted attributes
     -----------------
@@ -781,7 +793,7 @@ class VAEDetector(_WindowDetector):
     def __init__(self, spec: WindowSpec | None = None, *, hidden: int = 128, latent: int = 16,
                  epochs: int = 60, batch_size: int = 128, lr: float = 2e-3, beta: float = 0.1,
                  seed: int = 0, validation_fraction: float = 0.1, threads: int | None = 1,
-                 channel_weighting: str = "none"):
+                 channel_weighting: str = "none", score_pool_s: float | None = None):
         self.spec = spec if spec is not None else WindowSpec()
         self.hidden = hidden
         self.latent = latent
@@ -793,6 +805,22 @@ class VAEDetector(_WindowDetector):
         self.validation_fraction = validation_fraction
         self.threads = threads
         self.channel_weighting = channel_weighting
+        self.score_pool_s = score_pool_s
+        self._pool_points()                       # a bad duration fails here, not after fit
+
+    def _pool_points(self) -> tuple[int, int] | None:
+        """``(n_points, k)`` of :attr:`score_pool_s` for :class:`NumpyVAE`, or None."""
+        d = self.score_pool_s
+        if d is None:
+            return None
+        P = self.spec.n_points
+        k = d * self.spec.feature_rate_hz if isinstance(d, (int, float)) else math.nan
+        if not (math.isfinite(k) and abs(k - round(k)) < 1e-6 and 1 <= round(k) <= P):
+            raise ParameterError(
+                f"VAEDetector.score_pool_s must be None or a whole number of "
+                f"{1 / self.spec.feature_rate_hz:g} s blocks between one block and the window "
+                f"({self.spec.window_s:g} s), got {d!r}")
+        return P, int(round(k))
 
     def _check_params(self):
         if self.channel_weighting not in CHANNEL_WEIGHTINGS:
@@ -838,11 +866,12 @@ class VAEDetector(_WindowDetector):
         self.channel_weights_ = np.asarray(weights, dtype=np.float64)
         scale = (None if np.all(self.channel_weights_ == 1.0)
                  else np.tile(np.sqrt(self.channel_weights_), self.spec.n_points))
-        self._np = NumpyVAE(self.weights_, scale)
+        self._np = NumpyVAE(self.weights_, scale, self._pool_points())
 
     def channel_errors(self, X) -> np.ndarray:
         """Unweighted mean squared reconstruction error per channel, (n, n_channels); NaN rows
-        for invalid windows. ``(channel_errors(X) * w).mean(1)`` is the score with weights w.
+        for invalid windows. ``(channel_errors(X) * w).mean(1)`` is the score with weights w
+        when :attr:`score_pool_s` is None (the errors are always whole-window means).
         """
         self._check_fitted()
         X = _check_windows(X, self.spec, "VAEDetector.channel_errors")
@@ -940,7 +969,7 @@ class VAEDetector(_WindowDetector):
         if meta.get("format") != MODEL_FORMAT:
             raise FormatError(f"not an exohil anomaly model (format={meta.get('format')!r})",
                               path=path)
-        if meta.get("format_version") != MODEL_FORMAT_VERSION:
+        if meta.get("format_version") not in _READABLE_FORMAT_VERSIONS:
             raise FormatError(f"anomaly model format version {meta.get('format_version')}, "
                               f"this exohil reads {MODEL_FORMAT_VERSION}", path=path,
                               fix="re-train the model with this exohil")
@@ -956,11 +985,15 @@ class VAEDetector(_WindowDetector):
         if list(spec.channels) != list(meta.get("channels", [])):
             raise ModelMismatchError(f"{path}: stored channel names {meta.get('channels')} do "
                                      f"not match the layout {list(spec.channels)}")
-        p = meta["params"]
+        p = {**_PARAM_DEFAULTS_V1, **meta["params"]} if meta["format_version"] == 1 \
+            else meta["params"]
         try:
             det = cls(spec, **{k: p[k] for k in _SAVED_PARAMS})
         except KeyError as exc:
             raise FormatError(f"anomaly model lacks parameter {exc}", path=path) from None
+        except ParameterError as exc:
+            raise FormatError(f"anomaly model has invalid parameters ({exc})",
+                              path=path) from exc
         w = {k: np.asarray(arrays[k], dtype=np.float64) for k in WEIGHT_NAMES}
         nc = spec.n_channels
         if (w["enc_w"].shape[0] != spec.n_inputs or w["dec2_w"].shape[1] != spec.n_inputs
@@ -1180,7 +1213,7 @@ class StreamingScorer:
         self._xn = np.zeros(W * c)
         self._dmin = np.tile(detector.data_min_, W)
         self._inv = np.tile(detector._inv_range_, W)
-        self._net = NumpyVAE(detector.weights_, detector._np._scale)
+        self._net = NumpyVAE(detector.weights_, detector._np._scale, detector._np.pool)
         self._inv_dec = 1.0 / spec.decimation
         self._scale = float(detector.score_scale_)
         self.reset()

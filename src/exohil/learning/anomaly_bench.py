@@ -98,7 +98,12 @@ FUSIONS = ("max", "poe")
 
 __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "FULL",
            "run_benchmark", "run_validation", "train_from_source", "train_anomaly_model",
-           "windows_of", "auc", "log_z", "fuse_z", "max_over_short"]
+           "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S"]
+
+
+#: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``
+#: (chosen on validation, docs/anomaly.md "Fifth round").
+SCORE_POOL_S: float | None = None
 
 
 @dataclass(frozen=True)
@@ -130,6 +135,9 @@ class BenchConfig:
     #: this length (s), its score the max over the short windows inside a long one; None: off.
     #: ``window_s - short_window_s`` must be a whole number of strides.
     short_window_s: float | None = None
+    #: the 1 s detectors' score (``VAEDetector.score_pool_s``): None = the window's mean
+    #: squared error, eq. (s); a duration = the largest mean over runs of that length
+    score_pool_s: float | None = SCORE_POOL_S
     extra: dict = field(default_factory=dict)
 
 
@@ -430,11 +438,15 @@ def _timing(det: VAEDetector, X: np.ndarray, reps: int) -> dict:
 
 
 
-def _vae_kwargs(cfg) -> dict:
-    """:class:`VAEDetector` keywords of a benchmark config: its ``epochs`` and ``seed``, then
-    ``cfg.extra["vae"]`` (which may override them, e.g. ``{"seed": 1}`` for the seed
+def _vae_kwargs(cfg, short: bool = False) -> dict:
+    """:class:`VAEDetector` keywords of a benchmark config: its ``epochs``, ``seed`` and
+    (not for the multi-scale variant's short-window models, ``short``) ``score_pool_s``,
+    then ``cfg.extra["vae"]`` (which may override them, e.g. ``{"seed": 1}`` for the seed
     spread)."""
-    return {"epochs": cfg.epochs, "seed": cfg.seed, **dict(cfg.extra.get("vae", {}))}
+    kw = {"epochs": cfg.epochs, "seed": cfg.seed}
+    if not short:
+        kw["score_pool_s"] = cfg.score_pool_s
+    return {**kw, **dict(cfg.extra.get("vae", {}))}
 
 def run_benchmark(config: BenchConfig = QUICK, out_dir=None, progress=None,
                   dataset=None, model_out=None) -> dict:
@@ -483,6 +495,9 @@ def check_config(cfg: BenchConfig) -> None:
                                  f"None, got {cfg.short_window_s!r}")
         _short_spec(WindowSpec(cfg.window_s, cfg.stride_s, 1000.0, cfg.feature_rate_hz,
                                template=cfg.template), cfg.short_window_s)
+    # a bad pooled-score duration fails here, before anything is simulated
+    VAEDetector(WindowSpec(cfg.window_s, cfg.stride_s, 1000.0, cfg.feature_rate_hz,
+                           template=cfg.template), score_pool_s=cfg.score_pool_s)
     if cfg.torque != "spring" and "transparent" in (cfg.mode, cfg.train_mode):
         raise ParameterError("the disturbance-observer torque (torque="
                              f"{cfg.torque!r}) is only logged in an impedance mode; the "
@@ -603,7 +618,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         t0 = time.perf_counter()
         for inputs in INPUTS:
             dets_short[inputs] = VAEDetector(
-                spec_short.with_inputs(inputs), **_vae_kwargs(cfg)).fit(
+                spec_short.with_inputs(inputs), **_vae_kwargs(cfg, short=True)).fit(
                 Xtr_short[:, :, _channel_index(spec_short, inputs)])
         train_s["short_windows"] = time.perf_counter() - t0
         del Xtr_short
@@ -639,7 +654,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         for inputs in INPUTS:
             Xi = X[:, :, ch[inputs]]
             e = dets[inputs].channel_errors(Xi)
-            s = e.mean(axis=1)                      # = score_samples (weighting "none")
+            s = dets[inputs].score_samples(Xi)      # = e.mean(1) without score_pool_s
             scale = np.array([med[inputs][w] for w in wid])
             auc_raw[sc][sev][inputs] = auc(s, y)
             auc_cal[sc][sev][inputs] = auc(s / scale, y)
@@ -860,7 +875,7 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
             for inputs in INPUTS:
                 idx = _channel_index(spec_short, inputs)
                 det = VAEDetector(spec_short.with_inputs(inputs),
-                                  **_vae_kwargs(cfg)).fit(XS[:, :, idx])
+                                  **_vae_kwargs(cfg, short=True)).fit(XS[:, :, idx])
                 for w in g:
                     short_cal[inputs, int(w)] = max_over_short(
                         det.score_samples(Scal[w][:, :, idx]), n_sub)
