@@ -112,3 +112,20 @@ def test_auc_helper_against_rank_formula():
     want = np.mean(s[ok & y][:, None] > s[ok & ~y][None, :])
     assert anomaly_bench.auc(s, y) == pytest.approx(want)
     assert np.isnan(anomaly_bench.auc(s, np.zeros(200, bool)))
+
+
+def test_score_pool_s_options(cohort_file, tmp_path):
+    """--score-pool-s reaches the model file (0 = the window MSE, eq. (s)); the default is
+    the benchmark's SCORE_POOL_S; a duration that is not a whole number of 20 ms blocks is
+    refused before anything is simulated."""
+    out = tmp_path / "vae.npz"
+    args = ["train", "anomaly", "--cohort", str(cohort_file), "--out", str(out), "--seconds",
+            "6", "--epochs", "2", "--inputs", "torque", "--source", "synthetic", "--json"]
+    for opt, want in ((["--score-pool-s", "0.04"], 0.04), (["--score-pool-s", "0"], None),
+                      ([], anomaly_bench.SCORE_POOL_S)):
+        r = CliRunner().invoke(app, args + opt)
+        assert r.exit_code == 0, r.output
+        assert load_detector(out).score_pool_s == want
+    r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--source", "synthetic",
+                                 "--score-pool-s", "0.015"])
+    assert r.exit_code == 2 and "score_pool_s" in r.output

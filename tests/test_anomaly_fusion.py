@@ -160,6 +160,9 @@ def test_vae_keywords_of_a_config_can_override_seed_and_epochs():
     from dataclasses import replace
 
     from exohil.learning.anomaly_bench import QUICK, _vae_kwargs
-    assert _vae_kwargs(QUICK) == {"epochs": QUICK.epochs, "seed": QUICK.seed}
+    pool = {"score_pool_s": QUICK.score_pool_s}
+    assert _vae_kwargs(QUICK) == {"epochs": QUICK.epochs, "seed": QUICK.seed, **pool}
     kw = _vae_kwargs(replace(QUICK, extra={"vae": {"seed": 7, "beta": 0.01}}))
-    assert kw == {"epochs": QUICK.epochs, "seed": 7, "beta": 0.01}
+    assert kw == {"epochs": QUICK.epochs, "seed": 7, "beta": 0.01, **pool}
+    # the multi-scale variant's short-window models keep the window MSE
+    assert "score_pool_s" not in _vae_kwargs(QUICK, short=True)

@@ -95,6 +95,9 @@ def benchmark_anomaly(
         None, "--score-pool-s", help="Score of the 1 s detectors: the largest mean squared "
         "error over runs of this length (s) inside the window (default: "
         "anomaly_bench.SCORE_POOL_S); 0 = the window's mean squared error, eq. (s)."),
+    vae_seed: int | None = typer.Option(
+        None, "--vae-seed", help="Seed of the VAEs' training only (default: --seed, which "
+        "also seeds the cohort and the recordings): the seed spread of the detectors."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines.
@@ -122,6 +125,9 @@ def benchmark_anomaly(
         cfg = replace(cfg, short_window_s=short_window_s)
     if score_pool_s is not None:
         cfg = replace(cfg, score_pool_s=score_pool_s or None)
+    if vae_seed is not None:
+        cfg = replace(cfg, extra={**cfg.extra, "vae": {**cfg.extra.get("vae", {}),
+                                                       "seed": vae_seed}})
     if held_out is not None:
         if validate:
             raise ParameterError("--held-out sets the benchmark's held-out wearers; "

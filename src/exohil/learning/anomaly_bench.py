@@ -101,9 +101,11 @@ __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "F
            "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S"]
 
 
-#: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``
-#: (chosen on validation, docs/anomaly.md "Fifth round").
-SCORE_POOL_S: float | None = None
+#: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``:
+#: one 20 ms block at the default 50 Hz feature rate, i.e. the score is the largest
+#: per-block reconstruction error in the window (chosen on validation over 1-50 blocks,
+#: docs/anomaly.md "Fifth round"); None = the window's mean squared error, eq. (s).
+SCORE_POOL_S: float | None = 0.02
 
 
 @dataclass(frozen=True)
