@@ -143,8 +143,8 @@ class BenchConfig:
     extra: dict = field(default_factory=dict)
 
 
-# The simulator runs at about 6x real time on one core: these sizes keep --quick under a
-# minute and the full run under ten (measured numbers in docs/anomaly.md).
+# Sizes set when the simulator ran at about 6x real time on one core (16-19x now): --quick
+# stays well under a minute and the full run under ten (measured numbers in docs/anomaly.md).
 QUICK = BenchConfig(n_train=3, n_test=1, seconds_train=5.0, seconds_test=10.0, epochs=30,
                     warmup_s=2.0, iforest_trees=50, timing_reps=500)
 FULL = BenchConfig()
