@@ -383,7 +383,7 @@ def test_score_pool_s_detector_round_trip_and_old_files(trained, tmp_path):
     whole-window score it was made with."""
     import copy
     dt_block = 1.0 / SPEC.feature_rate_hz
-    for bad in (0.0, dt_block / 2, SPEC.window_s + dt_block, float("nan"), "0.1"):
+    for bad in (0.0, dt_block / 2, SPEC.window_s + dt_block, float("nan"), "0.1", True):
         with pytest.raises(ParameterError):
             VAEDetector(SPEC, score_pool_s=bad)
     pooled = copy.deepcopy(trained)

@@ -262,11 +262,12 @@ def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int
         u = lg.u[:, j] if kind.endswith("+u") else None
         X = causal_fir_features(lg.q_meas[:, j], th, u, taps)
         keep = lg.t[taps:] >= lg.t[0] + skip_s
-        return X[keep], lg.qd[taps:, j][keep], keep
+        return X[keep], lg.qd[taps:, j][keep]
 
     keep_all = log.t >= log.t[0] + skip_s
     w_cd = log.w[:, None] * np.asarray(probe.ctrl.Cd)[None, :]
     den = _rms(log.tau_int[keep_all][:, act])
+    wcd_t = w_cd[taps:][log.t[taps:] >= log.t[0] + skip_s][:, act]   # the FIR rows' w C_d
 
     def report(err_cols, wcd):
         e = np.column_stack(err_cols)
@@ -277,15 +278,14 @@ def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int
            "tau_e_rms_nm": den, "law": report(law, w_cd[keep_all][:, act]), "fir": {}}
     for kind in FIR_FEATURES:
         cross, same = [], []
+        h = wcd_t.shape[0] // 2           # same wearer: fit on the first half, score the rest
         for j in act:
-            Xs, ys = zip(*[design(lg, j, kind)[:2] for lg in train], strict=True)
+            Xs, ys = zip(*[design(lg, j, kind) for lg in train], strict=True)
             coef = np.linalg.lstsq(np.vstack(Xs), np.concatenate(ys), rcond=None)[0]
-            X, y, keep = design(log, j, kind)
+            X, y = design(log, j, kind)
             cross.append(y - X @ coef)
-            h = X.shape[0] // 2
             c2 = np.linalg.lstsq(X[:h], y[:h], rcond=None)[0]
             same.append(y[h:] - X[h:] @ c2)
-            wcd_t = w_cd[taps:][keep][:, act]
         out["fir"][kind] = {"other_wearers": report(cross, wcd_t),
                             "same_wearer": report(same, wcd_t[h:])}
     out["metrics"] = {k: log.metrics[k] for k in ("impedance_residual_ratio",

@@ -814,7 +814,8 @@ class VAEDetector(_WindowDetector):
         if d is None:
             return None
         P = self.spec.n_points
-        k = d * self.spec.feature_rate_hz if isinstance(d, (int, float)) else math.nan
+        ok = isinstance(d, (int, float)) and not isinstance(d, bool)
+        k = d * self.spec.feature_rate_hz if ok else math.nan
         if not (math.isfinite(k) and abs(k - round(k)) < 1e-6 and 1 <= round(k) <= P):
             raise ParameterError(
                 f"VAEDetector.score_pool_s must be None or a whole number of "
@@ -971,7 +972,7 @@ class VAEDetector(_WindowDetector):
                               path=path)
         if meta.get("format_version") not in _READABLE_FORMAT_VERSIONS:
             raise FormatError(f"anomaly model format version {meta.get('format_version')}, "
-                              f"this exohil reads {MODEL_FORMAT_VERSION}", path=path,
+                              f"this exohil reads {list(_READABLE_FORMAT_VERSIONS)}", path=path,
                               fix="re-train the model with this exohil")
         missing = [k for k in ("data_min", "data_max", "channel_mse", "channel_weights",
                                *WEIGHT_NAMES) if k not in arrays]
