@@ -126,6 +126,7 @@ def test_score_pool_s_options(cohort_file, tmp_path):
         r = CliRunner().invoke(app, args + opt)
         assert r.exit_code == 0, r.output
         assert load_detector(out).score_pool_s == want
+        assert json.loads(r.stdout.strip().splitlines()[-1])["score_pool_s"] == want
     r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--source", "synthetic",
                                  "--score-pool-s", "0.015"])
     assert r.exit_code == 2 and "score_pool_s" in r.output

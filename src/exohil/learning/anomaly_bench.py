@@ -358,7 +358,8 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
                         seconds: float = 40.0, epochs: int = 60, seed: int = 0,
                         source: str = "auto", wearers=None, progress=None,
                         mode: str = "normative", torque: str = "spring",
-                        template: str = "torque", **vae_kw):
+                        template: str = "torque", score_pool_s: float | None = SCORE_POOL_S,
+                        **vae_kw):
     """Train the conflict detector on normal recordings of a cohort.
 
     Every wearer of ``dataset`` (or the ids in ``wearers``) is simulated in ``mode``
@@ -368,7 +369,9 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
     an impedance mode). ``template``: phase-template deviation channels (:data:`TEMPLATES`;
     the model then carries the population template of the cohort's walking, to be replaced
     per wearer with :meth:`VAEDetector.calibrate_wearer_stream`; default "torque", as the
-    benchmark). Returns ``(detector, summary)``, summary a JSON-ready dict (source, mode,
+    benchmark). ``score_pool_s``: the detector's score (:class:`VAEDetector`; default the
+    benchmark's, :data:`SCORE_POOL_S`; None = the window MSE, eq. (s)). Returns
+    ``(detector, summary)``, summary a JSON-ready dict (source, mode,
     wearers, windows, channels, quantiles, losses, template kind, time).
     """
     t0 = time.perf_counter()
@@ -386,12 +389,13 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
     spec = WindowSpec(window_s, stride_s, src.sample_rate_hz, feature_rate_hz, src.joints,
                       inputs, torque, template)
     det, X = train_from_source(src, idx, spec=spec, seconds=seconds, epochs=epochs, seed=seed,
-                               progress=progress, **vae_kw)
+                               progress=progress, score_pool_s=score_pool_s, **vae_kw)
     summary = {"source": src.name, "mode": mode, "wearers": [ids[k] for k in idx],
                "tasks": list(TASKS),
                "n_windows": int(X.shape[0]), "channels": list(spec.channels),
                "spec": spec.to_dict(),
                "template": (None if det.template_ is None else det.template_.kind),
+               "score_pool_s": det.score_pool_s,
                "normal_score_quantiles": {str(k): v for k, v in
                                           det.normal_score_quantiles_.items()},
                "threshold": det.threshold_, "loss_first": det.loss_history_[0],
