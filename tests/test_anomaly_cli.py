@@ -75,7 +75,8 @@ def test_benchmark_cli_json_layout(monkeypatch, tmp_path):
     assert res["benchmark"] == "anomaly"
     # the stand-in has no recording modes; the default calibration is per wearer
     assert res["protocol"] == {"train_mode": None, "mode": None, "torque": "spring",
-                               "calibration": "wearer", "template": "torque"}
+                               "calibration": "wearer", "template": "torque",
+                               "score_pool_s": anomaly_bench.SCORE_POOL_S}
     assert res["variants"]["wearer_calibrated"] == res["auc"]
     assert set(res["variants"]) >= {"uncalibrated", "residual_weighted",
                                     "wearer_calibrated_two_sided",

@@ -55,7 +55,7 @@ Protocol
 JSON (:func:`run_benchmark`)::
 
     {"benchmark": "anomaly", "source": ..., "protocol": {"train_mode", "mode", "torque",
-     "calibration", "template"}, "auc": {SCENARIO: {"both", "torque", "encoder"}},
+     "calibration", "template", "score_pool_s"}, "auc": {SCENARIO: {"both", "torque", "encoder"}},
      "auc_by_severity": {SCENARIO: {LEVEL: {"both", "torque", "encoder"}}},
      "baselines": {"pca": {SCENARIO: {...}}, "iforest": {SCENARIO: {...}}},
      "timings": {...}, "machine": {...}, "cases": [...], "config": {...}, "figures": [...]}
@@ -744,7 +744,8 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                    if is_sim else source.name),
         "protocol": {"train_mode": cfg.train_mode if is_sim else None,
                      "mode": cfg.mode if is_sim else None, "torque": cfg.torque,
-                     "calibration": cfg.calibration, "template": cfg.template},
+                     "calibration": cfg.calibration, "template": cfg.template,
+                     "score_pool_s": cfg.score_pool_s},
         "auc": medium(auc_sev),
         "auc_by_severity": auc_sev,
         "baselines": {b: medium(v) for b, v in base_auc.items()},
@@ -935,7 +936,7 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         "protocol": {"train_mode": cfg.train_mode if is_sim else None,
                      "mode": cfg.mode if is_sim else None, "torque": cfg.torque,
                      "calibration": cfg.calibration, "template": cfg.template,
-                     "folds": folds},
+                     "score_pool_s": cfg.score_pool_s, "folds": folds},
         "auc": out_cal if cfg.calibration == "wearer" else out_raw,
         "auc_uncalibrated": out_raw, "auc_wearer_calibrated": out_cal,
         "auc_per_wearer": per_w,
