@@ -150,8 +150,10 @@ def benchmark_anomaly(
          * len(cfg.test_tasks) + cfg.n_test + 3)
     with progress_bar("benchmark anomaly", n, show_progress(json_)) as adv:
         res = run_benchmark(cfg, out_dir=out, progress=adv)
+    pool = cfg.score_pool_s
     say(f"source: {res['source']}; torque {torque}, calibration {calibration}, "
-        f"template {template}")
+        f"template {template}, score "
+        + ("window MSE" if pool is None else f"largest {pool:g} s run of the window"))
     say(f"{'scenario':<18}{'both':>8}{'torque':>8}{'encoder':>9}{'pca':>8}{'iforest':>9}"
         "   (AUC, medium severity)")
     for sc, v in res["auc"].items():
