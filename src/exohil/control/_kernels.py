@@ -594,6 +594,22 @@ def _sea_propagate(Phi, Gam, x, xp, u):  # noqa: N803
 
 
 @jit
+def _sea_advance(Phi, Gam, x, xp, u, env, c):  # noqa: N803
+    """``xp = Phi x + Gam env(u)`` for joint ``c``: the command cut to the envelope at the
+    rotor speed ``x[3]`` of the state it starts from."""
+    _sea_propagate(Phi, Gam, x, xp,
+                   _sea_envelope(u, x[3], env[0, c], env[1, c], env[2, c]))
+
+
+@jit
+def _sea_step(Phi, Gam, x, xp, u, env, c):  # noqa: N803
+    """:func:`_sea_advance`, then ``x = xp``: one tick without a measurement, in place."""
+    _sea_advance(Phi, Gam, x, xp, u, env, c)
+    for i in range(SEA_NX):
+        x[i] = xp[i]
+
+
+@jit
 def sea_push_command(ring, u_last, idx):
     """Shift the command ring one tick and put the last emitted command ``u_last[idx]``
     (the torque applied since the previous tick) in front."""
@@ -617,8 +633,7 @@ def sea_kalman_update(Phi, Gam, Kg, X, Xp, ring, env, q, theta, idx):  # noqa: N
     ns = X.shape[0]
     for c in range(ns):
         x, xp = X[c], Xp[c]
-        u = _sea_envelope(ring[m, c], x[3], env[0, c], env[1, c], env[2, c])
-        _sea_propagate(Phi[c], Gam[c], x, xp, u)
+        _sea_advance(Phi[c], Gam[c], x, xp, ring[m, c], env, c)
         e0 = q[idx[c]] - xp[0]
         e1 = theta[idx[c]] - xp[2]
         for i in range(SEA_NX):
@@ -629,13 +644,8 @@ def sea_kalman_update(Phi, Gam, Kg, X, Xp, ring, env, q, theta, idx):  # noqa: N
 def sea_kalman_predict(Phi, Gam, X, Xp, ring, env):  # noqa: N803
     """A tick without a measurement: ``X = Phi X + Gam env(ring[m])`` in place."""
     m = ring.shape[0] - 1
-    ns = X.shape[0]
-    for c in range(ns):
-        x, xp = X[c], Xp[c]
-        u = _sea_envelope(ring[m, c], x[3], env[0, c], env[1, c], env[2, c])
-        _sea_propagate(Phi[c], Gam[c], x, xp, u)
-        for i in range(SEA_NX):
-            x[i] = xp[i]
+    for c in range(X.shape[0]):
+        _sea_step(Phi[c], Gam[c], X[c], Xp[c], ring[m, c], env, c)
 
 
 @jit
@@ -643,20 +653,13 @@ def sea_latency_predict(Phi, Gam, PhiF, GamF, X, Xl, Xp, ring, env, n_full):  # 
     """The state at the end of the latency horizon into ``Xl``: ``n_full`` whole ticks with
     the commands applied since the reading (``ring[n_full - 1]`` ... ``ring[0]``), then the
     fraction of a tick (``PhiF, GamF``) with the newest command ``ring[0]``."""
-    ns = X.shape[0]
-    for c in range(ns):
+    for c in range(X.shape[0]):
         xl, xp = Xl[c], Xp[c]
         for i in range(SEA_NX):
             xl[i] = X[c, i]
         for k in range(n_full - 1, -1, -1):
-            u = _sea_envelope(ring[k, c], xl[3], env[0, c], env[1, c], env[2, c])
-            _sea_propagate(Phi[c], Gam[c], xl, xp, u)
-            for i in range(SEA_NX):
-                xl[i] = xp[i]
-        u = _sea_envelope(ring[0, c], xl[3], env[0, c], env[1, c], env[2, c])
-        _sea_propagate(PhiF[c], GamF[c], xl, xp, u)
-        for i in range(SEA_NX):
-            xl[i] = xp[i]
+            _sea_step(Phi[c], Gam[c], xl, xp, ring[k, c], env, c)
+        _sea_step(PhiF[c], GamF[c], xl, xp, ring[0, c], env, c)
 
 
 @jit
