@@ -222,6 +222,7 @@ class NumpyVAE:
             self._rows = self._xhat.reshape(P, n_in // P)      # a view: time x channel
             self._per_row = np.empty(P)
             self._csum = np.zeros(P + 1)                        # csum[0] stays 0
+            self._csum_tail = self._csum[1:]          # views made once: a slice per call
             self._run = np.empty(P - k + 1)
             self._hi, self._lo = self._csum[k:], self._csum[:P - k + 1]
             self._pool_den = float(k * (n_in // P))
@@ -247,9 +248,9 @@ class NumpyVAE:
             return float(np.dot(xhat, xhat)) / self.n_inputs
         np.multiply(xhat, xhat, out=xhat)
         np.add.reduce(self._rows, axis=1, out=self._per_row)
-        np.cumsum(self._per_row, out=self._csum[1:])
+        np.add.accumulate(self._per_row, out=self._csum_tail)
         np.subtract(self._hi, self._lo, out=self._run)
-        return float(self._run.max()) / self._pool_den
+        return float(np.maximum.reduce(self._run)) / self._pool_den
 
     def squared_errors(self, x: np.ndarray) -> np.ndarray:
         """Unscaled squared reconstruction errors (n, d_in) of windows ``x`` (n, d_in)."""
