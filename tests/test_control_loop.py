@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from exohil.control import (
+    FAULT_INVALID,
     FAULT_STALE,
     ConstantReference,
     ControllerParams,
@@ -169,6 +170,34 @@ def test_fuzz_step_outputs_finite_and_within_limits(seq, mode, params):
         assert np.all(np.isfinite(out))
         assert np.all(np.abs(out) <= 40.0)
         assert np.all(np.isfinite(ctl.tau_hat)) or ctl.fault
+
+
+@pytest.mark.parametrize("joint", [0, 1])
+def test_a_huge_finite_reading_is_an_invalid_frame(joint):
+    """The case the fuzz found: one frame with an angle of 2.5e305 rad (finite), then an
+    invalid frame. The huge reading used to enter the filters, whose states overflowed to
+    inf, and the observer's prediction through the next gap raised (math.cos(inf)). Now a
+    reading beyond MAX_READING is an invalid frame: fault, transparent, nothing updated."""
+    from exohil.control._kernels import MAX_READING
+    ctl = build_controller("transparent", TwoLinkLeg(),
+                           {"K": 635.0, "B": 0.1, "torque_limit": 40.0, "speed_limit": 10.0})
+    frame = SensorFrame.zeros(2)
+    frame.q[:] = [0.2, 0.4]
+    ctl.reset(frame)
+    out = np.zeros(2)
+    for k, (q, valid) in enumerate([(0.0, True), (2.5223163330738653e+305, True),
+                                    (0.0, False), (0.0, True)]):
+        frame.t_s = 1e-3 * (k + 1)
+        frame.q[:] = 0.0
+        frame.q[joint] = q
+        frame.theta[:] = 0.0
+        frame.tau_spring[:] = 0.0
+        frame.valid = valid
+        ctl.step(frame, 1e-3, out)
+        assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= 40.0)
+        assert np.all(np.isfinite(ctl.tau_hat)) and np.all(np.isfinite(ctl.kf._X))
+    assert ctl.fault & FAULT_INVALID
+    assert 2.5e305 > MAX_READING
 
 
 class _FreezeAfter:

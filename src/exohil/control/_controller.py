@@ -538,8 +538,9 @@ class ImpedanceController(Controller):
         if dt != kf._dt:
             kf._set_dt(dt)
         # ---- 2. estimators (+ speed / range checks): NaN/inf/overflow -> invalid frame
-        if self._reseed and math.isfinite(float(np.sum(q)) + float(np.sum(tau_s))):
-            self._reseed_estimators(q, tau_s)
+        if self._reseed and math.isfinite(float(np.sum(q)) + float(np.sum(tau_s))) and max(
+                float(np.max(np.abs(q))), float(np.max(np.abs(tau_s)))) <= K.MAX_READING:
+            self._reseed_estimators(q, tau_s)   # (only after a long gap: may allocate)
         code = K.estimate(q, theta, tau_s, kf._X, kf._Xp, kf._F, kf._k, self._meas,
                           self._V, self._W, P)
         if code >= 0 and sk is not None:   # (estimate checked theta's finiteness)

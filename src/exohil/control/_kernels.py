@@ -41,6 +41,9 @@ except ImportError:  # pragma: no cover
 V_CD, V_LAM, V_KZ, V_KV, V_B, V_ACT, V_PAS, V_UMAX, V_QMIN, V_QMAX, V_KINV, V_QLO, V_QHI = \
     range(13)
 N_V = 13
+#: Largest sensor value (rad, N*m) a frame may carry; beyond it the frame is invalid
+#: (:func:`estimate`).
+MAX_READING = 1e6
 # W rows
 (W_Z, W_QDR, W_QDDR, W_M, W_DMXF, W_DMV, W_DUXF, W_DUV, W_DDLP, W_U, W_ULAST, W_UOFF, W_T1,
  W_T2, W_QL, W_VL,
@@ -198,23 +201,20 @@ def _limit_bits(ql, vl, V, P):  # noqa: N803
 def estimate(q, theta, tau_s, X, Xp, F, K, meas, V, W, P):  # noqa: N803
     """Estimators of one tick (step 2 of the controller) and the speed / range checks.
 
-    Returns -1 if a sensor value is non-finite (or their sum overflows; nothing updated),
-    else the fault bits found: 8 (speed beyond ``P[P_QDLIM]``), 4 (angle beyond
-    ``[V_QLO, V_QHI]``). Kalman channels ``[q for the law | q for the DOB | deflection]``;
+    Returns -1 if a sensor value is non-finite, or larger in magnitude than
+    :data:`MAX_READING` (a glitch no encoder or spring can report; fed to the filters it
+    would overflow their states a few ticks later), or their sum overflows; nothing is
+    updated then. Else the fault bits found: 8 (speed beyond ``P[P_QDLIM]``), 4 (angle
+    beyond ``[V_QLO, V_QHI]``). Kalman channels ``[q for the law | q for the DOB | deflection]``;
     the law's angle/velocity ``W[W_QL], W[W_VL]`` predicted over ``P[P_L]`` when > 0.
     """
     n = q.shape[0]
     s = 0.0
+    big = 0.0
     for i in range(n):
-        s += q[i]
-    s2 = 0.0
-    for i in range(n):
-        s2 += tau_s[i]
-    s3 = 0.0
-    for i in range(n):
-        s3 += theta[i]
-    chk = s + s2 + s3
-    if not (chk - chk == 0.0):
+        s += q[i] + tau_s[i] + theta[i]
+        big = max(big, abs(q[i]), abs(tau_s[i]), abs(theta[i]))
+    if not (s - s == 0.0) or big > MAX_READING:
         return -1
     kinv = V[V_KINV]
     for i in range(n):
