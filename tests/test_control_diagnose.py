@@ -258,3 +258,26 @@ def test_velocity_floor_matches_the_diagnosis_alignment():
             assert r[view]["floor_pct"] > 0
     with pytest.raises(ParameterError):
         velocity_floor(ds, 0, (0,), taps=20, seconds=4.5)
+
+
+def test_encoder_lines_variant(capsys, monkeypatch, cohort):
+    """``--encoder-lines 2048`` is the simulator's default sensor chain bit for bit; a 4x
+    finer encoder (the controller told its resolution) lowers the law's velocity error;
+    the option excludes the other sensor variants."""
+    import json
+
+    import exohil.control._simstudy as ss
+    monkeypatch.setattr(ss, "default_cohort", lambda: cohort)
+
+    def run(*extra):
+        assert main(["--seconds", "4", "--json", *extra]) == 0
+        return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+    base, same, fine = run(), run("--encoder-lines", "2048"), run("--encoder-lines", "8192")
+    assert same["metrics"] == base["metrics"]
+    assert same["velocity_error_rms_rad_s"] == base["velocity_error_rms_rad_s"]
+    assert fine["velocity_error_rms_rad_s"] < 0.7 * base["velocity_error_rms_rad_s"]
+    for bad in (["--encoder-lines", "0"], ["--encoder-lines", "4096", "--ideal-sensors"],
+                ["--encoder-lines", "4096", "--motor-encoder-on-shaft"]):
+        with pytest.raises(SystemExit):
+            main(["--seconds", "4", *bad])

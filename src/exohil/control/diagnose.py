@@ -221,7 +221,7 @@ def causal_fir_features(q_meas, theta_meas=None, u=None, taps: int = 100) -> np.
 
 def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int = 100,
                    seconds: float = 30.0, seed: int = 0, params=None, sea=None,
-                   skip_s: float = 2.0) -> dict:
+                   sensor_params=None, skip_s: float = 2.0) -> dict:
     """How well *any* linear causal estimator could know the knee velocity on this loop.
 
     Runs normative walking for ``wearer`` and each of ``train_wearers`` (same controller),
@@ -235,6 +235,8 @@ def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int
     on the first half of ``wearer``'s own run and scores the second half. ``floor_pct`` is
     ``RMS(w C_d (qd - qd_est)) / RMS(tau_e)``: the part of the issue's residual that the
     velocity error alone would leave with a perfect torque loop and observer.
+    ``sensor_params`` (a :class:`~exohil.sim.sensors.SensorParams`) changes the sensors of
+    every run; ``params`` should then be told their resolution.
     """
     from exohil.control._simstudy import default_cohort, simulator_params
     from exohil.dynamics import SEAParams
@@ -249,7 +251,8 @@ def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int
 
     def run(w, probe=None):
         return simulate(ds, w, "walking", "normative", seconds=seconds, seed=seed, sea=sea,
-                        control_params=params, score_fn=probe)
+                        control_params=params, sensor_params=sensor_params,
+                        score_fn=probe)
 
     probe = _Probe()
     log = run(wearer, probe)
@@ -358,6 +361,10 @@ def main(argv=None) -> int:
     ap.add_argument("--sea-deflection-rate", action="store_true",
                     help="ControllerParams.sea_deflection_rate=True (eq. uf's deflection "
                          "rate from the SEA model; with --velocity sea_model)")
+    ap.add_argument("--encoder-lines", type=int, default=None,
+                    help="sensor variant: both encoders with this many lines (quadrature; "
+                         "the simulator's 2048 by default), noise 0.3 counts and the 1 ms "
+                         "latency kept, the controller told the resolution")
     ap.add_argument("--motor-encoder-on-shaft", action="store_true",
                     help="sensor variant: the motor encoder on the motor shaft (finer by the "
                          "gear ratio; SensorParams(motor_encoder_at_joint=False)), the SEA "
@@ -395,6 +402,14 @@ def main(argv=None) -> int:
                                latency_ticks=0)
         kw.update(encoder_lines=2 ** 20, latency_s=0.5e-3,
                   deflection_resolution_rad=2.0 * math.pi / 2 ** 22)
+    if a.encoder_lines is not None:
+        if a.ideal_sensors or a.motor_encoder_on_shaft:
+            ap.error("--encoder-lines excludes --ideal-sensors and --motor-encoder-on-shaft")
+        if a.encoder_lines < 1:
+            ap.error("--encoder-lines must be >= 1")
+        sensors = SensorParams(encoder_lines=a.encoder_lines)
+        kw.update(encoder_lines=a.encoder_lines,
+                  deflection_resolution_rad=sensors.joint_resolution_rad)
     if a.motor_encoder_on_shaft:
         if a.ideal_sensors:
             ap.error("--motor-encoder-on-shaft and --ideal-sensors exclude each other")
@@ -433,7 +448,8 @@ def main(argv=None) -> int:
     if a.velocity_floor:
         tw = tuple(int(x) for x in a.train_wearers.split(",") if x.strip())
         print(json.dumps(velocity_floor(ds, a.wearer, tw, taps=a.taps, seconds=a.seconds,
-                                        seed=a.seed, params=p, sea=sea)))
+                                        seed=a.seed, params=p, sea=sea,
+                                        sensor_params=sensors)))
         return 0
     d = residual_diagnosis(ds, a.wearer, seconds=a.seconds, seed=a.seed,
                            heel_strike_delay_s=a.heel_strike_delay, params=p, sea=sea,
