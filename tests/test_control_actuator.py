@@ -170,5 +170,18 @@ def test_diagnose_actuator_flags(capsys, monkeypatch):
     assert diagnose.main(["--B", "0.02", "--json"]) == 0     # --B alone: the preset (as before)
     assert seen["params"] == ControllerParams.simulator(motor_damping=0.1)
     assert seen["sea"].B == 0.02
-    with pytest.raises(SystemExit):
-        diagnose.main(["--actuator", "gear70", "--hold-w", "0.6"])
+    import exohil.control._simstudy as ss               # --hold-w runs the same actuator
+    held = {}
+
+    def fake_hold(dataset, w, **kw):
+        held.update(kw, w=w)
+        return {}
+    monkeypatch.setattr(ss, "sim_hold_at_weight", fake_hold)
+    monkeypatch.setattr(ss, "default_cohort", lambda: None)
+    assert diagnose.main(["--actuator", "gear70", "--hold-w", "0.6"]) == 0
+    assert held["sea"] == actuator_class("gear70") and held["w"] == 0.6
+    assert held["params"] == ControllerParams.for_actuator(actuator_class("gear70"))
+    assert held["sensor_params"] is None
+    assert diagnose.main(["--hold-w", "0.6", "--encoder-lines", "8192"]) == 0
+    assert held["sensor_params"].encoder_lines == 8192
+    assert held["params"].encoder_lines == 8192

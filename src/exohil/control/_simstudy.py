@@ -519,22 +519,26 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
 
 def sim_hold_at_weight(dataset, w: float, wearer=0, *, seconds: float = 16.0,
                        severity="medium", seed: int = 0,
-                       params: ControllerParams | None = None) -> dict:
+                       params: ControllerParams | None = None, sea=None,
+                       sensor_params=None) -> dict:
     """The controller through a holding conflict with ``w`` forced to ``w`` while held (an
     oracle score from the simulator's conflict label: isolates the controller from the
     detector). Returns ``z`` RMS / max (rad/s, knees, true state) before, during and after
-    the hold, the mean ``w`` while held, saturated ticks and faults."""
+    the hold, the mean ``w`` while held, saturated ticks and faults. ``sea`` and
+    ``sensor_params`` change the actuator and the sensors of both runs (``params`` is
+    taken as given: derive it for them first, e.g. with :func:`simulator_params`)."""
     from exohil.control._weighting import WeightParams
     from exohil.errors import ParameterError
     from exohil.sim import simulate
-    p = simulator_params(None, params)
+    p = simulator_params(sea, params)
     wp: WeightParams = p.weight
     if not (isinstance(w, (int, float)) and math.isfinite(w) and 0 < w <= wp.w_nominal):
         raise ParameterError(f"sim_hold_at_weight: w must be in (0, {wp.w_nominal:.3f}] (the "
                              f"weight range; values below the floor {wp.w_floor} act as the "
                              f"floor), got {w!r}")
     probe = simulate(dataset, wearer, "walking", "fixed_impedance", conflict="holding",
-                     severity=severity, seconds=seconds, seed=seed,
+                     severity=severity, seconds=seconds, seed=seed, sea=sea,
+                     sensor_params=sensor_params,
                      control_params=dataclasses.replace(p, fixed_w=wp.w_nominal))
     c = probe.conflicts[0]
     on, off = float(c["onset_s"]), float(c["end_s"])
@@ -547,7 +551,7 @@ def sim_hold_at_weight(dataset, w: float, wearer=0, *, seconds: float = 16.0,
 
     log = simulate(dataset, wearer, "walking", "normative", conflict="holding",
                    severity=severity, seconds=seconds, seed=seed, control_params=p,
-                   score_fn=oracle)
+                   sea=sea, sensor_params=sensor_params, score_fn=oracle)
     act = [log.joints.index(j) for j in log.meta["actuated"]]
     cd, kd = np.asarray(p.C_d, float), np.asarray(p.K_d, float)
     wl = np.maximum(log.w, wp.w_floor)[:, None]

@@ -348,7 +348,8 @@ def main(argv=None) -> int:
                     help="ControllerParams.scale_k_g_with_w=False")
     ap.add_argument("--hold-w", type=float, default=None,
                     help="instead: a holding conflict with w forced to this value while "
-                         "held (oracle score), z before / during / after")
+                         "held (oracle score), z before / during / after (with the "
+                         "actuator and sensor variants given)")
     ap.add_argument("--velocity", choices=("kinematic", "sea_model"), default=None,
                     help="ControllerParams.velocity_estimator (default the preset's, "
                          "kinematic)")
@@ -435,11 +436,9 @@ def main(argv=None) -> int:
     if gains == "actuator":
         p = ControllerParams.for_actuator(sea, p)
     if a.hold_w is not None:
-        if a.actuator is not None or a.B is not None:
-            ap.error("--hold-w runs the default actuator class; drop --actuator / --B")
         from exohil.control._simstudy import default_cohort, sim_hold_at_weight
         print(json.dumps(sim_hold_at_weight(default_cohort(), a.hold_w, seed=a.seed,
-                                            params=p)))
+                                            params=p, sea=sea, sensor_params=sensors)))
         return 0
     ds = None
     if a.cohort is not None:
