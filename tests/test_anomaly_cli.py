@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from exohil.cli import app
 from exohil.data.cohort import generate_cohort
+from exohil.errors import ParameterError
 from exohil.learning import anomaly_bench
 from exohil.learning.anomaly import WindowSpec, load_detector
 
@@ -78,6 +79,13 @@ def test_benchmark_cli_json_layout(monkeypatch, tmp_path):
                                "calibration": "wearer", "template": "torque",
                                "score_pool_s": anomaly_bench.SCORE_POOL_S}
     assert res["variants"]["wearer_calibrated"] == res["auc"]
+    for sc, ci in res["auc_ci95"].items():       # the wearer bootstrap of the headline
+        assert set(ci) == {"both", "torque", "encoder"}
+        assert set(res["auc_difference"][sc]) == {"both_minus_torque", "both_minus_encoder"}
+        d = res["auc_difference"][sc]["both_minus_torque"]
+        if d["difference"] is not None and res["auc"][sc]["both"] is not None:
+            assert d["difference"] == pytest.approx(res["auc"][sc]["both"]
+                                                    - res["auc"][sc]["torque"], abs=1e-9)
     assert set(res["variants"]) >= {"uncalibrated", "residual_weighted",
                                     "wearer_calibrated_two_sided",
                                     "population_template_uncalibrated"}
@@ -131,3 +139,47 @@ def test_score_pool_s_options(cohort_file, tmp_path):
     r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--source", "synthetic",
                                  "--score-pool-s", "0.015"])
     assert r.exit_code == 2 and "score_pool_s" in r.output
+
+
+def test_wearer_bootstrap_auc_against_sklearn_on_the_resamples():
+    """The pair-count formula gives, for every resample, exactly sklearn's AUC of the
+    resampled wearers' pooled windows (ties included); the paired difference uses the same
+    resamples; the interval contains the point estimate."""
+    from sklearn.metrics import roc_auc_score
+    rng = np.random.default_rng(3)
+    n = 600
+    g = rng.integers(0, 5, n)
+    y = rng.random(n) < 0.35
+    s = np.round(rng.normal(size=n) + 0.9 * y + 0.4 * g, 1)       # rounding makes ties
+    r = rng.normal(size=n) + 0.5 * y
+    s[:3] = np.nan                                                 # NaN windows left out
+    r[10:12] = np.nan                                  # the difference: windows both scored
+    keys = list(dict.fromkeys(g.tolist()))
+    n_boot = 40
+    out = anomaly_bench.wearer_bootstrap_auc(s, y, g, n_boot=n_boot, seed=7, reference=r)
+    ok = np.isfinite(s)
+    assert out["auc"] == pytest.approx(roc_auc_score(y[ok], s[ok]), abs=1e-12)
+    # replay the resamples: the same generator calls as the function
+    rs = np.random.default_rng(7)
+    draws = [rs.integers(0, len(keys), len(keys)) for _ in range(n_boot)]
+    a, d = [], []
+    for idx in draws:
+        rows = np.concatenate([np.flatnonzero((g == keys[i]) & ok) for i in idx])
+        if y[rows].all() or not y[rows].any():
+            continue
+        a.append(roc_auc_score(y[rows], s[rows]))
+        rows = rows[np.isfinite(r[rows])]
+        d.append(roc_auc_score(y[rows], s[rows]) - roc_auc_score(y[rows], r[rows]))
+    assert out["n_boot"] == len(a)
+    assert out["ci95"] == pytest.approx([np.percentile(a, 2.5), np.percentile(a, 97.5)],
+                                        abs=1e-12)
+    assert out["difference_ci95"] == pytest.approx(
+        [np.percentile(d, 2.5), np.percentile(d, 97.5)], abs=1e-12)
+    assert out["p_not_above"] == pytest.approx(np.mean(np.array(d) <= 0))
+    assert out["ci95"][0] <= out["auc"] <= out["ci95"][1]
+    one = anomaly_bench.wearer_bootstrap_auc(s[g == 0], y[g == 0], g[g == 0], n_boot=20,
+                                             reference=r[g == 0])
+    assert np.isfinite(one["auc"]) and np.isnan(one["ci95"]).all()
+    assert np.isnan(one["difference_ci95"]).all()
+    with pytest.raises(ParameterError):
+        anomaly_bench.wearer_bootstrap_auc(s, y, g, n_boot=0)

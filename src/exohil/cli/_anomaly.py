@@ -160,6 +160,14 @@ def benchmark_anomaly(
         b = res["baselines"]
         say(f"{sc:<18}{v['both']:8.3f}{v['torque']:8.3f}{v['encoder']:9.3f}"
             f"{b['pca'][sc]['both']:8.3f}{b['iforest'][sc]['both']:9.3f}")
+    n_w = res["config"]["n_test"]
+    say(f"95 % intervals, bootstrap over the {n_w} held-out wearers:")
+    for sc, ci in res["auc_ci95"].items():
+        d = res["auc_difference"][sc]["both_minus_torque"]
+        say(f"{sc:<18}both [{ci['both'][0]:.3f}, {ci['both'][1]:.3f}]  torque "
+            f"[{ci['torque'][0]:.3f}, {ci['torque'][1]:.3f}]  both - torque "
+            f"{d['difference']:+.3f} [{d['difference_ci95'][0]:+.3f}, "
+            f"{d['difference_ci95'][1]:+.3f}]")
     tm = res["timings"]
     say(f"score one window: numpy {tm['score_window_numpy_us']['median']:.1f} us (p99 "
         f"{tm['score_window_numpy_us']['p99']:.1f}), torch "

@@ -34,7 +34,11 @@ Protocol
   the median score of a separate normal walking recording of the same held-out wearer;
   ``variants.wearer_calibrated_two_sided``: ``|log(s / median)|``, which also flags windows
   reconstructed unusually *well* (a collapsed, low-energy gait). ``auc_per_wearer``: the
-  medium-severity AUC of each held-out wearer alone.
+  medium-severity AUC of each held-out wearer alone. ``auc_ci95``: the 95 % interval of
+  each headline AUC from a bootstrap over the held-out *wearers* (whole wearers resampled
+  with replacement, their windows pooled: :func:`wearer_bootstrap_auc`);
+  ``auc_difference``: "both" minus each single input on the same resamples (the paper's
+  multimodal claim), with its interval and the share of resamples where it is <= 0.
 - Calibrated-fusion variants (medium severity, also in :func:`run_validation`; fourth
   round, none is the default): ``variants.log_z`` scores each window by :func:`log_z`
   against its wearer's calibration windows (a log-normal model: the normal median *and*
@@ -56,6 +60,9 @@ JSON (:func:`run_benchmark`)::
 
     {"benchmark": "anomaly", "source": ..., "protocol": {"train_mode", "mode", "torque",
      "calibration", "template", "score_pool_s"}, "auc": {SCENARIO: {"both", "torque", "encoder"}},
+     "auc_ci95": {SCENARIO: {INPUT: [lo, hi]}},
+     "auc_difference": {SCENARIO: {"both_minus_torque" | "both_minus_encoder":
+                                   {"difference", "difference_ci95", "p_not_above"}}},
      "auc_by_severity": {SCENARIO: {LEVEL: {"both", "torque", "encoder"}}},
      "baselines": {"pca": {SCENARIO: {...}}, "iforest": {SCENARIO: {...}}},
      "timings": {...}, "machine": {...}, "cases": [...], "config": {...}, "figures": [...]}
@@ -98,7 +105,8 @@ FUSIONS = ("max", "poe")
 
 __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "FULL",
            "run_benchmark", "run_validation", "train_from_source", "train_anomaly_model",
-           "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S"]
+           "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S",
+           "wearer_bootstrap_auc"]
 
 
 #: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``:
@@ -140,6 +148,9 @@ class BenchConfig:
     #: the 1 s detectors' score (``VAEDetector.score_pool_s``): None = the window's mean
     #: squared error, eq. (s); a duration = the largest mean over runs of that length
     score_pool_s: float | None = SCORE_POOL_S
+    #: resamples of the wearer-level bootstrap of the headline AUCs (``auc_ci95``,
+    #: ``auc_difference``; :func:`wearer_bootstrap_auc`)
+    n_boot: int = 2000
     extra: dict = field(default_factory=dict)
 
 
@@ -208,6 +219,78 @@ def auc(scores, labels) -> float:
     if ok.sum() < 2 or y[ok].all() or not y[ok].any():
         return float("nan")
     return float(roc_auc_score(y[ok], s[ok]))
+
+
+def _pair_counts(scores, labels, groups, keys):
+    """``C[a, b]``: the Mann-Whitney count of (positive of group a, negative of group b)
+    pairs ranked right (ties count a half), and the positives / negatives per group."""
+    s = np.asarray(scores, dtype=np.float64)
+    y = np.asarray(labels, dtype=bool)
+    g = np.asarray(groups)
+    ok = np.isfinite(s)
+    neg = [np.sort(s[ok & ~y & (g == k)]) for k in keys]
+    pos = [s[ok & y & (g == k)] for k in keys]
+    C = np.array([[np.searchsorted(nb, pa, side="left").sum()
+                   + 0.5 * (np.searchsorted(nb, pa, side="right")
+                            - np.searchsorted(nb, pa, side="left")).sum()
+                   for nb in neg] for pa in pos], dtype=np.float64).reshape(len(keys), -1)
+    return C, np.array([len(p) for p in pos], float), np.array([len(n) for n in neg], float)
+
+
+def wearer_bootstrap_auc(scores, labels, wearers, *, n_boot: int = 2000, seed: int = 0,
+                         reference=None) -> dict:
+    """The pooled AUC and its 95 % interval from a bootstrap over *wearers* (clusters).
+
+    Windows of one wearer are not independent (one conflict episode per recording, one
+    gait), so the interval resamples whole wearers with replacement and pools their
+    windows, the way the benchmark pools them. The pooled AUC of a resample is computed
+    exactly from the per-wearer-pair Mann-Whitney counts ``C`` (:func:`_pair_counts`):
+    with multiplicities ``m``, ``AUC = m' C m / ((m . P) (m . N))``. With ``reference``
+    (another detector's scores on the same windows) the same resamples give the paired
+    difference ``AUC(scores) - AUC(reference)`` and its interval, both on the windows
+    that both detectors scored (finite in both). Resamples with no
+    positive or no negative window are dropped; with fewer than two wearers the intervals
+    are NaN. Returns ``{"auc", "ci95", "n_boot",
+    "n_wearers"}`` (plus ``"difference"``, ``"difference_ci95"``, ``"p_not_above"``: the
+    share of resamples where the difference is <= 0).
+    """
+    y = np.asarray(labels, dtype=bool)
+    g = np.asarray(wearers)
+    keys = list(dict.fromkeys(g.tolist()))
+    if not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
+        raise ParameterError(f"n_boot must be an integer >= 1, got {n_boot!r}")
+    rng = np.random.default_rng(seed)
+    M = np.stack([np.bincount(rng.integers(0, len(keys), len(keys)), minlength=len(keys))
+                  for _ in range(n_boot)]).astype(np.float64)
+
+    def aucs(sc):
+        C, P, N = _pair_counts(sc, y, g, keys)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (np.einsum("ka,ab,kb->k", M, C, M) / ((M @ P) * (M @ N)),
+                    float(C.sum() / (P.sum() * N.sum())) if P.sum() and N.sum()
+                    else float("nan"))
+
+    a, full = aucs(scores)
+    ok = np.isfinite(a) & (len(keys) >= 2)        # one wearer: no interval, not a point
+    out = {"auc": full, "n_boot": int(ok.sum()), "n_wearers": len(keys),
+           "ci95": [float(np.percentile(a[ok], 2.5)), float(np.percentile(a[ok], 97.5))]
+           if ok.any() else [float("nan")] * 2}
+    if reference is not None:
+        # paired: both detectors on the windows both of them scored
+        sa = np.asarray(scores, dtype=np.float64)
+        sb = np.asarray(reference, dtype=np.float64)
+        both = np.isfinite(sa) & np.isfinite(sb)
+        a2, full_a = aucs(np.where(both, sa, np.nan))
+        b, full_b = aucs(np.where(both, sb, np.nan))
+        d, full = a2 - b, full_a
+        ok = np.isfinite(d) & (len(keys) >= 2)
+        out.update({"difference": full - full_b,
+                    "difference_ci95": [float(np.percentile(d[ok], 2.5)),
+                                        float(np.percentile(d[ok], 97.5))]
+                    if ok.any() else [float("nan")] * 2,
+                    "p_not_above": float(np.mean(d[ok] <= 0)) if ok.any()
+                    else float("nan")})
+    return out
 
 
 def log_z(scores, normal_scores) -> np.ndarray:
@@ -494,6 +577,8 @@ def check_config(cfg: BenchConfig) -> None:
             and cfg.n_train >= 1 and cfg.n_test >= 1):
         raise ParameterError(f"n_train and n_test must be integers >= 1, got "
                              f"{cfg.n_train!r}, {cfg.n_test!r}")
+    if isinstance(cfg.n_boot, bool) or not isinstance(cfg.n_boot, int) or cfg.n_boot < 1:
+        raise ParameterError(f"n_boot must be an integer >= 1, got {cfg.n_boot!r}")
     if cfg.short_window_s is not None:
         if not (isinstance(cfg.short_window_s, (int, float))
                 and math.isfinite(cfg.short_window_s) and cfg.short_window_s > 0):
@@ -654,7 +739,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     roc = {}
     cal_err = {inputs: {w: dets[inputs].channel_errors(Xcal[w][:, :, ch[inputs]])
                         for w in test_w} for inputs in INPUTS}
-    fusion = {}
+    fusion, heads = {}, {}
     from sklearn.metrics import roc_curve
     for (sc, sev), (X, y, _, wid) in test.items():
         for inputs in INPUTS:
@@ -676,6 +761,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
             auc_w[sc][sev][inputs] = auc(sw, y)
             if sev == "medium":
                 head = s / scale if calibrated else s
+                heads.setdefault(sc, {})[inputs] = (head, y, wid)
                 ok = np.isfinite(head)
                 if y[ok].any() and not y[ok].all():
                     fpr, tpr, _ = roc_curve(y[ok], head[ok])
@@ -719,6 +805,18 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
             for inputs in INPUTS} for sc in test_pop}
     auc_sev = auc_cal if calibrated else auc_raw
     base_auc = base_cal if calibrated else base_raw
+    # wearer-level (cluster) bootstrap of the headline: the interval of each detector's
+    # pooled AUC, and of "both" minus each single input on the same resamples
+    auc_ci, auc_diff = {}, {}
+    for sc, hd in heads.items():
+        hb, y, wid = hd["both"]
+        auc_ci[sc] = {inp: wearer_bootstrap_auc(h, y, wid, n_boot=cfg.n_boot)["ci95"]
+                      for inp, (h, _, _) in hd.items()}
+        auc_diff[sc] = {}
+        for inp in ("torque", "encoder"):
+            r = wearer_bootstrap_auc(hb, y, wid, n_boot=cfg.n_boot, reference=hd[inp][0])
+            auc_diff[sc][f"both_minus_{inp}"] = {k: r[k] for k in (
+                "difference", "difference_ci95", "p_not_above")}
 
     timings = _timing(dets["both"], Xtr[:1], cfg.timing_reps)
     if model_out is not None:
@@ -747,6 +845,8 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                      "calibration": cfg.calibration, "template": cfg.template,
                      "score_pool_s": cfg.score_pool_s},
         "auc": medium(auc_sev),
+        "auc_ci95": auc_ci,
+        "auc_difference": auc_diff,
         "auc_by_severity": auc_sev,
         "baselines": {b: medium(v) for b, v in base_auc.items()},
         "baselines_by_severity": base_auc,
