@@ -161,8 +161,9 @@ def benchmark_anomaly(
         say(f"{sc:<18}{v['both']:8.3f}{v['torque']:8.3f}{v['encoder']:9.3f}"
             f"{b['pca'][sc]['both']:8.3f}{b['iforest'][sc]['both']:9.3f}")
     n_w = res["config"]["n_test"]
-    say(f"95 % intervals, bootstrap over the {n_w} held-out wearers:")
-    for sc, ci in res["auc_ci95"].items():
+    say(f"95 % intervals, bootstrap over the {n_w} held-out wearers:" if n_w >= 2 else
+        "no intervals: one held-out wearer (the bootstrap resamples wearers)")
+    for sc, ci in (res["auc_ci95"].items() if n_w >= 2 else ()):
         d = res["auc_difference"][sc]["both_minus_torque"]
         say(f"{sc:<18}both [{ci['both'][0]:.3f}, {ci['both'][1]:.3f}]  torque "
             f"[{ci['torque'][0]:.3f}, {ci['torque'][1]:.3f}]  both - torque "
