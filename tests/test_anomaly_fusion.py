@@ -99,8 +99,9 @@ def test_multiscale_and_fusion_variants_are_reported():
                   timing_reps=5)
     want = {"log_z", "modality_fusion_max", "modality_fusion_poe", "late_fusion_max",
             "late_fusion_poe", "short_only", "multiscale_max", "multiscale_poe"}
-    val = anomaly_bench.run_validation(cfg, folds=3)
+    val = anomaly_bench.run_validation(replace(cfg, supervised_ceiling=True), folds=3)
     bench = anomaly_bench.run_benchmark(cfg)
+    assert set(val["supervised_ceiling"]["imbalance"]) == {"both", "torque", "encoder"}
     for res in (val, bench):
         assert want <= set(res["variants"])
         for name in want:
@@ -111,6 +112,7 @@ def test_multiscale_and_fusion_variants_are_reported():
     # the headline is unchanged by the variant: the same run without it
     plain = anomaly_bench.run_validation(replace(cfg, short_window_s=None), folds=3)
     assert plain["auc"] == val["auc"] and "multiscale_max" not in plain["variants"]
+    assert "supervised_ceiling" not in plain
     assert plain["variants"]["log_z"] == val["variants"]["log_z"]
 
 
@@ -166,3 +168,47 @@ def test_vae_keywords_of_a_config_can_override_seed_and_epochs():
     assert kw == {"epochs": QUICK.epochs, "seed": 7, "beta": 0.01, **pool}
     # the multi-scale variant's short-window models keep the window MSE
     assert "score_pool_s" not in _vae_kwargs(QUICK, short=True)
+
+
+def test_window_summary_features_closed_forms():
+    """A 3 Hz sine of amplitude 2 on a 1 s window at 50 Hz: mean 0, SD = RMS = 2 / sqrt(2),
+    max |x| = 2, mean |diff| = the closed form, and all the spectral power in the 2-3 Hz
+    band (bins 2-3 of the 5 bands 1 / 2-3 / 4-7 / 8-13 / 14+)."""
+    from exohil.learning.anomaly_bench import window_summary_features
+    t = np.arange(50) / 50.0
+    x = 2.0 * np.sin(2 * np.pi * 3.0 * t + 0.3)
+    f = window_summary_features(np.stack([x, 0.5 + 0 * x], axis=1)[None])  # (1, T, 2 ch)
+    f = f.reshape(10, 2)                                   # feature kind x channel
+    assert f[0, 0] == pytest.approx(0.0, abs=1e-12) and f[0, 1] == pytest.approx(0.5)
+    assert f[1, 0] == pytest.approx(2 / np.sqrt(2), rel=1e-9) == f[2, 0]
+    assert f[3, 0] == pytest.approx(np.abs(x).max())
+    assert f[4, 0] == pytest.approx(np.mean(np.abs(np.diff(x))))
+    assert f[5 + 1, 0] == pytest.approx(f[5:, 0].sum(), rel=1e-12)   # all in 2-3 Hz
+    assert np.allclose(f[5:, 1], 0.0) and f[1, 1] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_supervised_ceiling_learns_a_feature_and_never_sees_the_scored_labels():
+    """A conflict that raises one channel's variance is found (AUC ~1); with labels that are
+    pure noise the fold-out AUC stays near 0.5, which it would not if a fold's own labels
+    reached its classifier (the boosting would memorise them)."""
+    from exohil.learning.anomaly_bench import supervised_ceiling
+    rng = np.random.default_rng(0)
+    W = range(6)
+    cal = {w: rng.normal(size=(60, 50, 2)) for w in W}
+    test, noise = {}, {}
+    for w in W:
+        X = rng.normal(size=(80, 50, 2))
+        y = np.zeros(80, bool)
+        y[30:55] = True
+        X[y, :, 0] *= 2.0
+        test[w] = (X, y)
+        noise[w] = (rng.normal(size=(80, 50, 2)), rng.random(80) < 0.4)
+    groups = [[0, 1], [2, 3], [4, 5]]
+    assert supervised_ceiling(test, cal, groups) > 0.97
+    assert abs(supervised_ceiling(noise, cal, groups) - 0.5) < 0.07
+
+
+def test_supervised_ceiling_option_needs_validate():
+    r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--source", "synthetic",
+                                 "--supervised-ceiling"])
+    assert r.exit_code == 2 and "--validate" in r.output

@@ -98,6 +98,10 @@ def benchmark_anomaly(
     vae_seed: int | None = typer.Option(
         None, "--vae-seed", help="Seed of the VAEs' training only (default: --seed, which "
         "also seeds the cohort and the recordings): the seed spread of the detectors."),
+    supervised_ceiling: bool = typer.Option(
+        False, "--supervised-ceiling", help="With --validate: also fit a supervised "
+        "classifier (the other folds' labels: an oracle) on summary features of the same "
+        "windows, the bound to read the detector against (supervised_ceiling in the JSON)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines.
@@ -128,6 +132,11 @@ def benchmark_anomaly(
     if vae_seed is not None:
         cfg = replace(cfg, extra={**cfg.extra, "vae": {**cfg.extra.get("vae", {}),
                                                        "seed": vae_seed}})
+    if supervised_ceiling:
+        if not validate:
+            raise ParameterError("--supervised-ceiling is a validation diagnostic (it needs "
+                                 "labelled folds). Fix: add --validate")
+        cfg = replace(cfg, supervised_ceiling=True)
     if held_out is not None:
         if validate:
             raise ParameterError("--held-out sets the benchmark's held-out wearers; "
@@ -143,6 +152,9 @@ def benchmark_anomaly(
         for sc, v in res["auc"].items():
             say(f"{sc:<18}" + "".join(f"{k}={x:.3f}  " for k, x in v.items())
                 + f"(calibration {calibration})")
+        for sc, v in res.get("supervised_ceiling", {}).items():
+            say(f"{sc:<18}" + "".join(f"{k}={x:.3f}  " for k, x in v.items())
+                + "(supervised ceiling: labels of the other folds)")
         if json_:
             emit_json(res)
         return

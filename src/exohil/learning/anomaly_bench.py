@@ -106,7 +106,7 @@ FUSIONS = ("max", "poe")
 __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "FULL",
            "run_benchmark", "run_validation", "train_from_source", "train_anomaly_model",
            "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S",
-           "wearer_bootstrap_auc"]
+           "wearer_bootstrap_auc", "supervised_ceiling", "window_summary_features"]
 
 
 #: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``:
@@ -151,6 +151,9 @@ class BenchConfig:
     #: resamples of the wearer-level bootstrap of the headline AUCs (``auc_ci95``,
     #: ``auc_difference``; :func:`wearer_bootstrap_auc`)
     n_boot: int = 2000
+    #: --validate only: also fit a *supervised* classifier (labels of the other folds, an
+    #: oracle) on summary features of the same windows (``supervised_ceiling`` in the JSON)
+    supervised_ceiling: bool = False
     extra: dict = field(default_factory=dict)
 
 
@@ -291,6 +294,53 @@ def wearer_bootstrap_auc(scores, labels, wearers, *, n_boot: int = 2000, seed: i
                     "p_not_above": float(np.mean(d[ok] <= 0)) if ok.any()
                     else float("nan")})
     return out
+
+
+def window_summary_features(X) -> np.ndarray:
+    """Per-channel summary of windows ``(n, T, C)`` for the supervised ceiling: mean, SD,
+    RMS, max |x|, mean |first difference|, and the power in five bands of the window's
+    spectrum (FFT bins 1, 2-3, 4-7, 8-13, 14+: at 50 Hz and 1 s, 1 / 2-3 / 4-7 / 8-13 /
+    14-25 Hz). ``(n, 10 C)``."""
+    X = np.asarray(X, dtype=np.float64)
+    f = [X.mean(1), X.std(1), np.sqrt((X ** 2).mean(1)), np.abs(X).max(1),
+         np.abs(np.diff(X, axis=1)).mean(1)]
+    P = np.abs(np.fft.rfft(X - X.mean(1, keepdims=True), axis=1)) ** 2
+    edges = [1, 2, 4, 8, 14, max(P.shape[1], 15)]
+    f += [P[:, a:b].sum(1) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    return np.concatenate(f, axis=1)
+
+
+def supervised_ceiling(test, cal, groups, *, seed: int = 0) -> dict:
+    """AUC of a *supervised* detector on the validation windows: an oracle bound of what the
+    windows carry, to read the unsupervised detector against.
+
+    ``test[w]`` is ``(X, y)``, the windows and labels of wearer ``w``'s conflict recording,
+    ``cal[w]`` its normal calibration windows, ``groups`` the folds (lists of wearers). For
+    each fold a gradient-boosting classifier is fitted on the *labelled* recordings and
+    calibration walks of the other folds' wearers and scores the fold. Features:
+    :func:`window_summary_features`, standardised per wearer against its own calibration
+    windows (the unsupervised detectors' per-wearer step). It uses labels no robot has, so
+    it is not a detector to ship; a low value says the windows, not the detector, are what
+    limits the AUC. Returns the pooled AUC over all wearers.
+    """
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    def z(F, w):
+        Fc = window_summary_features(cal[w])
+        return (F - Fc.mean(0)) / (Fc.std(0) + 1e-9)
+    F = {w: z(window_summary_features(test[w][0]), w) for w in test}
+    Fn = {w: z(window_summary_features(cal[w]), w) for w in test}
+    S, Y = [], []
+    for g in groups:
+        tr = [w for w in test if w not in g]
+        X = np.concatenate([F[w] for w in tr] + [Fn[w] for w in tr])
+        y = np.concatenate([test[w][1] for w in tr] + [np.zeros(len(Fn[w]), bool) for w in tr])
+        m = HistGradientBoostingClassifier(max_iter=200, learning_rate=0.05,
+                                           random_state=seed).fit(X, y)
+        for w in g:
+            S.append(m.predict_proba(F[w])[:, 1])
+            Y.append(test[w][1])
+    return auc(np.concatenate(S), np.concatenate(Y))
 
 
 def log_z(scores, normal_scores) -> np.ndarray:
@@ -896,7 +946,9 @@ def run_validation(config: BenchConfig = FULL, folds: int = 4, progress=None,
     recording. ``config.extra["vae"]`` (a dict) is passed to :class:`VAEDetector`.
 
     Returns a JSON-ready dict: ``auc`` / ``auc_uncalibrated`` ({scenario: {input: AUC}}
-    pooled over all validation wearers), ``auc_per_wearer``, ``conflict_kinds``, ``config``.
+    pooled over all validation wearers), ``auc_per_wearer``, ``conflict_kinds``, ``config``;
+    with ``config.supervised_ceiling`` also ``supervised_ceiling`` ({scenario: {input: AUC}}
+    of :func:`supervised_ceiling` on the same windows and folds).
     The held-out wearers of :func:`run_benchmark` are never simulated here.
     """
     import torch
@@ -1028,6 +1080,14 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
                 ss.append(np.mean(Xw[:, :, ti] ** 2, axis=(1, 2)) / med)
                 yy.append(y)
             energy[sc] = {"torque": auc(np.concatenate(ss), np.concatenate(yy))}
+    ceiling = None
+    if cfg.supervised_ceiling:
+        gl = [[int(w) for w in g] for g in groups]
+        ceiling = {sc: {inp: supervised_ceiling(
+            {w: (Xte[w, sc][0][:, :, _channel_index(spec_both, inp)], Xte[w, sc][1])
+             for w in train_w},
+            {w: Xcal[w][:, :, _channel_index(spec_both, inp)] for w in train_w}, gl,
+            seed=cfg.seed) for inp in INPUTS} for sc in cfg.scenarios}
     is_sim = hasattr(source, "mode")
     return {
         "benchmark": "anomaly_validation",
@@ -1042,6 +1102,7 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         "auc_per_wearer": per_w,
         "variants": _by_variant(fused),
         "baselines": {"template_energy": energy} if energy is not None else {},
+        **({"supervised_ceiling": ceiling} if ceiling is not None else {}),
         "conflict_kinds": {sc: [kinds[w, sc] for w in train_w] for sc in cfg.scenarios},
         "validation_wearers": [source.wearer_ids[w] for w in train_w],
         "folds": [[source.wearer_ids[w] for w in g] for g in groups],
