@@ -183,3 +183,5 @@ def test_wearer_bootstrap_auc_against_sklearn_on_the_resamples():
     assert np.isnan(one["difference_ci95"]).all()
     with pytest.raises(ParameterError):
         anomaly_bench.wearer_bootstrap_auc(s, y, g, n_boot=0)
+    with pytest.raises(ParameterError):
+        anomaly_bench.wearer_bootstrap_auc(s, y, g, n_boot=True)

@@ -260,7 +260,7 @@ def wearer_bootstrap_auc(scores, labels, wearers, *, n_boot: int = 2000, seed: i
     y = np.asarray(labels, dtype=bool)
     g = np.asarray(wearers)
     keys = list(dict.fromkeys(g.tolist()))
-    if not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
+    if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
         raise ParameterError(f"n_boot must be an integer >= 1, got {n_boot!r}")
     rng = np.random.default_rng(seed)
     M = np.stack([np.bincount(rng.integers(0, len(keys), len(keys)), minlength=len(keys))
@@ -310,7 +310,7 @@ def window_summary_features(X) -> np.ndarray:
     return np.concatenate(f, axis=1)
 
 
-def supervised_ceiling(test, cal, groups, *, seed: int = 0) -> dict:
+def supervised_ceiling(test, cal, groups, *, seed: int = 0) -> float:
     """AUC of a *supervised* detector on the validation windows: an oracle bound of what the
     windows carry, to read the unsupervised detector against.
 
