@@ -223,6 +223,9 @@ def test_cli_simulate_normative_json_and_figure(cohort, tmp_path):
     res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--cohort", str(path),
                               "--severity", "extreme"])
     assert res.exit_code != 0 and "--severity must be" in res.output
+    res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--cohort", str(path),
+                              "--wearer-calibration", "15"])
+    assert res.exit_code == 2 and "--anomaly-model" in res.output
 
 
 def test_simulator_preset_step_is_allocation_free(models, traced_growth):

@@ -73,7 +73,7 @@ def test_detector_score_pushes_the_encoder_phase_not_the_reference_phase():
     q = _knee(np.arange(0, 2, dt))
     ds = DetectorScore.__new__(DetectorScore)
     ds.scorer, ds.phase, ds._i = _Recorder(), EncoderPhase(dt), joints.index("knee_l")
-    ds.warmup_s, ds._t0 = 0.0, None
+    ds.warmup_s, ds.first_score_s, ds._t0 = 0.0, 0.0, None
     for k, v in enumerate(q):
         frame = _Frame(np.array([0.1, v, -0.1, 0.0]))
         assert ds(_Ctrl(), frame, k * dt) is None
@@ -90,16 +90,58 @@ class _Emitter(_Recorder):
 
 
 def test_detector_score_is_silent_during_the_warmup():
-    """No score reaches the controller before warmup_s (the detector never saw the
-    start-up), but the stream is pushed from the first tick (windows fill meanwhile)."""
+    """No score reaches the controller before the first window wholly after warmup_s (the
+    detector never saw the start-up), but the stream is pushed from the first tick
+    (windows fill meanwhile)."""
     joints = ("hip_l", "knee_l", "hip_r", "knee_r")
     dt = 1e-3
     ds = DetectorScore.__new__(DetectorScore)
     ds.scorer, ds.phase, ds._i = _Emitter(), EncoderPhase(dt), joints.index("knee_l")
-    ds.warmup_s, ds._t0 = 0.5, None
+    ds.warmup_s, ds.first_score_s, ds._t0 = 0.3, 0.5, None
     t0 = 10.0
     out = [ds(_Ctrl(), _Frame(np.array([0.1, 0.2, -0.1, 0.0])), t0 + k * dt)
            for k in range(1000)]
     first = next(k for k, v in enumerate(out) if v is not None)
     assert first == 500 and all(v == 0.5 for v in out[first:])
     assert len(ds.scorer.phases) == 1000
+
+
+def test_detector_score_waits_for_a_window_wholly_after_the_warmup():
+    """The first score comes at warmup_s + the detector's window length: a window ending
+    earlier holds start-up samples its training recordings never had."""
+    from exohil.learning.anomaly import VAEDetector, WindowSpec
+    spec = WindowSpec(0.4, 0.1, 1000.0, 50.0, ("knee_l", "knee_r"), "both", "spring", "none")
+    X = np.random.default_rng(0).normal(size=(40, spec.n_points, spec.n_channels))
+    det = VAEDetector(spec, epochs=1, seed=0).fit(X)
+    ds = DetectorScore(det, ("hip_l", "knee_l", "hip_r", "knee_r"), warmup_s=0.5)
+    assert ds.first_score_s == pytest.approx(0.9)
+
+
+def test_calibrated_to_wearer_is_the_benchmarks_step_on_a_copy():
+    """calibrated_to_wearer simulates the wearer's normal walk, drops the start-up and
+    calibrates a *copy* the way calibrate_wearer_stream does on that recording (same
+    template, same scale); the given detector is unchanged; bad input is refused."""
+    from exohil.control._simstudy import calibrated_to_wearer
+    from exohil.data.cohort import generate_cohort
+    from exohil.learning._anomaly_source import recording_from_log
+    from exohil.learning.anomaly import VAEDetector, WindowSpec
+    from exohil.sim import simulate
+    ds = generate_cohort(1, 11, trials_per_task=2, cycles_per_trial=5)
+    spec = WindowSpec(1.0, 0.1, 1000.0, 50.0, ("knee_l", "knee_r"), "both", "spring",
+                      "torque")
+    X = np.random.default_rng(0).normal(size=(40, spec.n_points, spec.n_channels))
+    det = VAEDetector(spec, epochs=1, seed=0).fit(X)
+    scale0 = det.score_scale_
+    cal = calibrated_to_wearer(det, ds, 0, 3.0, seed=5)
+    assert cal is not det and det.score_scale_ == scale0
+    assert getattr(det, "template_", None) is None and cal.template_ is not None
+    # the same step by hand on the same recording
+    log = simulate(ds, 0, "walking", "normative", seconds=6.0, seed=5)
+    rec = recording_from_log(log, spec.joints, "x", warmup_s=3.0)
+    ref = VAEDetector(spec, epochs=1, seed=0).fit(X)
+    ref.calibrate_wearer_stream(rec["tau_spring"], rec["q"], rec["phase"], rec["tau_hat"])
+    assert cal.score_scale_ == pytest.approx(ref.score_scale_, rel=1e-12)
+    with pytest.raises(ParameterError):
+        calibrated_to_wearer(None, ds, 0, 3.0)
+    with pytest.raises(ParameterError):
+        calibrated_to_wearer(det, ds, 0, 0.0)

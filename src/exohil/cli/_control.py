@@ -67,6 +67,12 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
                          help="Holding severity (sim): low | medium | high (5 / 15 / 30 % of "
                               "the wearer's peak knee moment; the paper's participant held "
                               "the robot on purpose)."),
+                     wearer_calibration: float | None = typer.Option(
+                         None, "--wearer-calibration",
+                         help="With --anomaly-model: first calibrate the detector to the "
+                              "wearer on this many seconds of normal walking (its phase "
+                              "template and score scale, as the anomaly benchmark does for "
+                              "a held-out wearer); default: the model as saved."),
                      json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Score, w(s) and z through a holding conflict (like the paper's Fig. 12)."""
     import numpy as np
@@ -83,13 +89,18 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
         if anomaly_model is not None:
             from exohil.learning.anomaly import load_detector
             det = load_detector(anomaly_model)
+        if wearer_calibration is not None and det is None:
+            raise ParameterError("--wearer-calibration calibrates a trained detector. Fix: "
+                                 "add --anomaly-model FILE")
         ds = _cohort(cohort)
         say("simulating wearer 0: calibration run, then normative walking with a holding "
-            f"conflict ({'trained detector' if det is not None else 'stand-in score'})")
+            f"conflict ({'trained detector' if det is not None else 'stand-in score'}"
+            + (f", calibrated to the wearer on {wearer_calibration:g} s" if
+               wearer_calibration is not None else "") + ")")
         if severity not in ("low", "medium", "high"):
             raise ParameterError(f"--severity must be low, medium or high, got {severity!r}")
         log = sim_holding_run(ds, 0, seconds=seconds, seed=seed, detector=det,
-                              severity=severity)
+                              severity=severity, wearer_calibration_s=wearer_calibration)
         path = plot_impedance_figure(log, out, stand_in=det is None,
                                      plant="exohil simulator, wearer 0 walking",
                                      score_name="deviation of the knees' tau_hat from a "

@@ -318,11 +318,14 @@ class DetectorScore:
     (:class:`exohil.learning._anomaly_source.EncoderPhase`), not the controller's reference
     phase (which is phase-locked to the detected heel strikes and is a different signal).
 
-    No score is returned before ``warmup_s`` (default 3 s; the stream is pushed from the
-    first tick): the detector's training recordings drop their first 3 s (the oscillator's
-    lock-in and the plant's start-up, docs/anomaly.md), so its scores there are out of
-    distribution; without this the trained VAE drove ``w`` to 0.65 at 1-2 s of the Fig. 12
-    run, a false alarm of the start-up."""
+    No score is returned before the first window that lies wholly after ``warmup_s``
+    (default 3 s), i.e. before ``warmup_s + window_s`` (the stream is pushed from the first
+    tick): the detector's training recordings drop their first 3 s (the oscillator's
+    lock-in and the plant's start-up, docs/anomaly.md), so a window holding any of them is
+    out of distribution. Without the warm-up the trained VAE drove ``w`` to 0.65 at 1-2 s of
+    the Fig. 12 run, a false alarm of the start-up; with a warm-up of ``warmup_s`` alone
+    (before this was found) the windows ending in 3-4 s still held start-up samples, and a
+    detector calibrated to the wearer scored them 9x its normal median."""
 
     def __init__(self, detector, joints, dt: float = 1e-3, phase_joint: str = "knee_l",
                  warmup_s: float = 3.0):
@@ -335,6 +338,7 @@ class DetectorScore:
         self.phase = EncoderPhase(dt)
         self._i = list(joints).index(phase_joint)
         self.warmup_s = float(warmup_s)
+        self.first_score_s = self.warmup_s + float(detector.spec.window_s)
         self._t0 = None
 
     def __call__(self, controller, frame, t_s):
@@ -342,7 +346,7 @@ class DetectorScore:
             self._t0 = t_s
         phase = self.phase.push(float(frame.q[self._i]))
         if self.scorer.push(frame.tau_spring, frame.q, phase) and \
-                t_s - self._t0 >= self.warmup_s:
+                t_s - self._t0 >= self.first_score_s:
             return self.scorer.score
         return None
 
@@ -427,10 +431,36 @@ class TemplateScore:
         return float(self.d2.mean())
 
 
+def calibrated_to_wearer(detector, dataset, wearer, seconds: float, *, seed: int = 0,
+                         warmup_s: float = 3.0):
+    """A copy of ``detector`` calibrated to ``wearer`` on ``seconds`` of normative walking
+    on the simulator (``warmup_s`` of start-up simulated and dropped, as the anomaly
+    benchmark's calibration recordings), through
+    :meth:`~exohil.learning.anomaly.VAEDetector.calibrate_wearer_stream`: the stream the
+    robot measures (spring torque, encoders, the oscillator phase of the left knee)."""
+    import copy
+
+    from exohil.errors import ParameterError
+    from exohil.learning._anomaly_source import recording_from_log
+    from exohil.sim import simulate
+    if detector is None:
+        raise ParameterError("wearer calibration needs a trained detector (--anomaly-model)")
+    if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
+        raise ParameterError(f"wearer calibration needs seconds > 0, got {seconds!r}")
+    log = simulate(dataset, wearer, "walking", "normative", seconds=seconds + warmup_s,
+                   seed=seed)
+    rec = recording_from_log(log, detector.spec.joints, "exohil.sim (normative mode)",
+                             warmup_s=warmup_s)
+    det = copy.deepcopy(detector)
+    det.calibrate_wearer_stream(rec["tau_spring"], rec["q"], rec["phase"], rec["tau_hat"])
+    return det
+
+
 def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="medium",
                     seed: int = 0, detector=None, calib_s: tuple = (3.0, 8.0),
                     params: ControllerParams | None = None,
-                    conflict_calibration: bool = True) -> dict:
+                    conflict_calibration: bool = True,
+                    wearer_calibration_s: float | None = None) -> dict:
     """Normative walking on the simulator with a holding conflict (seeded onset), ``w``
     driven by the detector's score (or the stand-in :class:`TemplateScore`), calibrated with
     :func:`calibrate_score_scaling` on a conflict-free run at the nominal weight and, with
@@ -438,6 +468,14 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     score maps to the midpoint ``w = 1``; without it, or when that median does not exceed the
     normal 99 % quantile (a detector that does not separate the hold; reported as
     ``calibration["conflict_median_over_normal_q99"]``), ``3x`` the normal 99 % quantile does).
+
+    ``wearer_calibration_s`` (with a ``detector``): first calibrate a copy of the detector
+    to this wearer the way the anomaly benchmark does for a held-out wearer
+    (:meth:`~exohil.learning.anomaly.VAEDetector.calibrate_wearer_stream`: the wearer's
+    phase template and the median-score scale) on a separate normative walk of that many
+    seconds (after the benchmark's 3 s start-up, seed ``seed + 2``); the given detector is
+    not changed. None: the detector as loaded (the training wearers' pooled template, raw
+    score).
 
     Returns a dict for :func:`exohil.control._figure.plot_impedance_figure`: ``t``,
     ``score_cal``, ``w``, ``z`` (N, n_actuated: ``qd - qd_r`` of eq. vectorz from the true
@@ -453,6 +491,10 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
 
     from exohil.data import JOINTS
     template = TemplateScore([JOINTS.index(j) for j in ("knee_l", "knee_r")])
+
+    if wearer_calibration_s is not None:
+        detector = calibrated_to_wearer(detector, dataset, wearer, wearer_calibration_s,
+                                        seed=seed + 2)
 
     def score_fn():
         if detector is not None:
@@ -513,7 +555,8 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
             "z_labels": [f"z {log.joints[i]}" for i in act],
             "calibration": {"gain": scaling.gain, "offset": scaling.offset,
                             "conflict_scores": conflict_scores is not None,
-                            "conflict_median_over_normal_q99": separation},
+                            "conflict_median_over_normal_q99": separation,
+                            "wearer_calibration_s": wearer_calibration_s},
             "stand_in": detector is None, "metrics": log.metrics}
 
 
