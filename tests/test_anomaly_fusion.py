@@ -101,7 +101,9 @@ def test_multiscale_and_fusion_variants_are_reported():
             "late_fusion_poe", "short_only", "multiscale_max", "multiscale_poe"}
     val = anomaly_bench.run_validation(replace(cfg, supervised_ceiling=True), folds=3)
     bench = anomaly_bench.run_benchmark(cfg)
-    assert set(val["supervised_ceiling"]["imbalance"]) == {"both", "torque", "encoder"}
+    for model in ("gbm", "cnn"):
+        assert set(val["supervised_ceiling"][model]["imbalance"]) == {"both", "torque",
+                                                                       "encoder"}
     for res in (val, bench):
         assert want <= set(res["variants"])
         for name in want:
@@ -206,6 +208,9 @@ def test_supervised_ceiling_learns_a_feature_and_never_sees_the_scored_labels():
     groups = [[0, 1], [2, 3], [4, 5]]
     assert supervised_ceiling(test, cal, groups) > 0.97
     assert abs(supervised_ceiling(noise, cal, groups) - 0.5) < 0.07
+    from exohil.learning.anomaly_bench import supervised_ceiling_cnn  # the same for the CNN
+    assert supervised_ceiling_cnn(test, cal, groups, epochs=10) > 0.9
+    assert abs(supervised_ceiling_cnn(noise, cal, groups, epochs=10) - 0.5) < 0.07
 
 
 def test_supervised_ceiling_option_needs_validate():

@@ -170,7 +170,7 @@ def test_diagnose_actuator_flags(capsys, monkeypatch):
     assert diagnose.main(["--B", "0.02", "--json"]) == 0     # --B alone: the preset (as before)
     assert seen["params"] == ControllerParams.simulator(motor_damping=0.1)
     assert seen["sea"].B == 0.02
-    import exohil.control._simstudy as ss               # --hold-w runs the same actuator
+    import exohil.control._simstudy as ss  # --hold-w runs the same actuator
     held = {}
 
     def fake_hold(dataset, w, **kw):

@@ -152,9 +152,10 @@ def benchmark_anomaly(
         for sc, v in res["auc"].items():
             say(f"{sc:<18}" + "".join(f"{k}={x:.3f}  " for k, x in v.items())
                 + f"(calibration {calibration})")
-        for sc, v in res.get("supervised_ceiling", {}).items():
-            say(f"{sc:<18}" + "".join(f"{k}={x:.3f}  " for k, x in v.items())
-                + "(supervised ceiling: labels of the other folds)")
+        for model, per_sc in res.get("supervised_ceiling", {}).items():
+            for sc, v in per_sc.items():
+                say(f"{sc:<18}" + "".join(f"{k}={x:.3f}  " for k, x in v.items())
+                    + f"(supervised ceiling, {model}: labels of the other folds)")
         if json_:
             emit_json(res)
         return

@@ -106,7 +106,8 @@ FUSIONS = ("max", "poe")
 __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "FULL",
            "run_benchmark", "run_validation", "train_from_source", "train_anomaly_model",
            "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S",
-           "wearer_bootstrap_auc", "supervised_ceiling", "window_summary_features"]
+           "wearer_bootstrap_auc", "supervised_ceiling", "supervised_ceiling_cnn",
+           "window_summary_features"]
 
 
 #: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``:
@@ -308,6 +309,57 @@ def window_summary_features(X) -> np.ndarray:
     edges = [1, 2, 4, 8, 14, max(P.shape[1], 15)]
     f += [P[:, a:b].sum(1) for a, b in zip(edges[:-1], edges[1:], strict=True)]
     return np.concatenate(f, axis=1)
+
+
+def _standardise_windows(X, Xcal) -> np.ndarray:
+    """Windows standardised per channel against a wearer's calibration windows."""
+    m = Xcal.mean(axis=(0, 1))
+    s = Xcal.std(axis=(0, 1)) + 1e-9
+    return ((np.asarray(X, dtype=np.float64) - m) / s).astype(np.float32)
+
+
+def supervised_ceiling_cnn(test, cal, groups, *, seed: int = 0, epochs: int = 30) -> float:
+    """:func:`supervised_ceiling` with a small 1-D convolutional network on the raw windows
+    instead of summary features (two 5-tap convolutions of 32 channels, ReLU, a max over
+    time, a linear output; Adam 1e-3, weight decay 1e-4, ``epochs`` epochs of batches of
+    64, the positive class weighted by its rarity; torch seeded with ``seed`` per fold).
+    Each wearer's windows are standardised per channel against its own calibration walk.
+    The same oracle (labels of the other folds); it sees the windows' shape, which the
+    summary features lose."""
+    import torch
+    from torch import nn
+    X = {w: _standardise_windows(test[w][0], cal[w]) for w in test}
+    Xn = {w: _standardise_windows(cal[w], cal[w]) for w in test}
+    n_ch = next(iter(X.values())).shape[2]
+    S, Y = [], []
+    for g in groups:
+        tr = [w for w in test if w not in g]
+        xt = torch.from_numpy(np.concatenate([X[w] for w in tr] + [Xn[w] for w in tr]))
+        yt = torch.from_numpy(np.concatenate([test[w][1] for w in tr]
+                                             + [np.zeros(len(Xn[w]), bool) for w in tr])
+                              .astype(np.float32))
+        torch.manual_seed(seed)
+        net = nn.Sequential(nn.Conv1d(n_ch, 32, 5, padding=2), nn.ReLU(),
+                            nn.Conv1d(32, 32, 5, padding=2), nn.ReLU(),
+                            nn.AdaptiveMaxPool1d(1), nn.Flatten(), nn.Linear(32, 1))
+        opt = torch.optim.Adam(net.parameters(), 1e-3, weight_decay=1e-4)
+        frac = float(yt.mean())
+        pw = torch.tensor((1.0 - frac) / frac if frac > 0 else 1.0)
+        for _ in range(epochs):
+            perm = torch.randperm(len(xt))
+            for i in range(0, len(perm), 64):
+                b = perm[i:i + 64]
+                out = net(xt[b].transpose(1, 2)).squeeze(1)
+                loss = nn.functional.binary_cross_entropy_with_logits(out, yt[b],
+                                                                      pos_weight=pw)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        with torch.no_grad():
+            for w in g:
+                S.append(net(torch.from_numpy(X[w]).transpose(1, 2)).squeeze(1).numpy())
+                Y.append(test[w][1])
+    return auc(np.concatenate(S), np.concatenate(Y))
 
 
 def supervised_ceiling(test, cal, groups, *, seed: int = 0) -> float:
@@ -947,8 +999,9 @@ def run_validation(config: BenchConfig = FULL, folds: int = 4, progress=None,
 
     Returns a JSON-ready dict: ``auc`` / ``auc_uncalibrated`` ({scenario: {input: AUC}}
     pooled over all validation wearers), ``auc_per_wearer``, ``conflict_kinds``, ``config``;
-    with ``config.supervised_ceiling`` also ``supervised_ceiling`` ({scenario: {input: AUC}}
-    of :func:`supervised_ceiling` on the same windows and folds).
+    with ``config.supervised_ceiling`` also ``supervised_ceiling`` ({"gbm" | "cnn":
+    {scenario: {input: AUC}}} of :func:`supervised_ceiling` and
+    :func:`supervised_ceiling_cnn` on the same windows and folds).
     The held-out wearers of :func:`run_benchmark` are never simulated here.
     """
     import torch
@@ -1083,11 +1136,13 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
     ceiling = None
     if cfg.supervised_ceiling:
         gl = [[int(w) for w in g] for g in groups]
-        ceiling = {sc: {inp: supervised_ceiling(
-            {w: (Xte[w, sc][0][:, :, _channel_index(spec_both, inp)], Xte[w, sc][1])
-             for w in train_w},
-            {w: Xcal[w][:, :, _channel_index(spec_both, inp)] for w in train_w}, gl,
-            seed=cfg.seed) for inp in INPUTS} for sc in cfg.scenarios}
+        ceiling = {}
+        for name, fn in (("gbm", supervised_ceiling), ("cnn", supervised_ceiling_cnn)):
+            ceiling[name] = {sc: {inp: fn(
+                {w: (Xte[w, sc][0][:, :, _channel_index(spec_both, inp)], Xte[w, sc][1])
+                 for w in train_w},
+                {w: Xcal[w][:, :, _channel_index(spec_both, inp)] for w in train_w}, gl,
+                seed=cfg.seed) for inp in INPUTS} for sc in cfg.scenarios}
     is_sim = hasattr(source, "mode")
     return {
         "benchmark": "anomaly_validation",
