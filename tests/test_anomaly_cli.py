@@ -96,6 +96,7 @@ def test_benchmark_cli_json_layout(monkeypatch, tmp_path):
         for b in ("pca", "iforest"):
             assert set(res["baselines"][b][sc]) == {"both", "torque", "encoder"}
         assert set(res["baselines"]["template_energy"][sc]) == {"torque"}
+        assert set(res["baselines"]["feature_z"][sc]) == {"both", "torque", "encoder"}
         for v in res["auc"][sc].values():
             assert v is None or 0.0 <= v <= 1.0
     case = res["cases"][0]

@@ -217,3 +217,24 @@ def test_supervised_ceiling_option_needs_validate():
     r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--source", "synthetic",
                                  "--supervised-ceiling"])
     assert r.exit_code == 2 and "--validate" in r.output
+
+
+def test_feature_z_scores_invariants():
+    """The calibration walk scores itself at median 1; a wearer-level gain on every channel
+    (a heavier wearer, a differently scaled sensor) leaves the scores unchanged (every
+    summary feature scales by the gain or its square, its z-score not at all); a window
+    with a NaN scores NaN; a window unlike the walk scores high."""
+    from exohil.learning.anomaly_bench import feature_z_scores
+    rng = np.random.default_rng(1)
+    cal = {0: rng.normal(size=(50, 50, 2)), 1: 3.0 + rng.normal(size=(60, 50, 2))}
+    X = np.concatenate([rng.normal(size=(5, 50, 2)), 3.0 + rng.normal(size=(5, 50, 2))])
+    wid = np.array([0] * 5 + [1] * 5)
+    X[2] *= 4.0                                         # one abnormal window of wearer 0
+    X[7, 3, 1] = np.nan
+    s = feature_z_scores(X, wid, cal)
+    assert np.median(feature_z_scores(cal[0], np.zeros(50, int), cal)) == pytest.approx(1.0)
+    assert np.isnan(s[7]) and np.isfinite(np.delete(s, 7)).all()
+    assert s[2] > 5 * np.median(s[:5])
+    scaled = feature_z_scores(np.where(wid[:, None, None] == 1, 2.5 * X, X), wid,
+                              {0: cal[0], 1: 2.5 * cal[1]})
+    np.testing.assert_allclose(scaled, s, rtol=1e-6)      # (the SD floor 1e-9 aside)

@@ -24,7 +24,9 @@ Protocol
   the non-learned mean squared torque deviation of a window (the Fig. 12 stand-in's score);
   ``variants.population_template_uncalibrated``: the raw score of the held-out wearers'
   windows built with the training wearers' pooled template (what a saved model gives
-  without a per-wearer calibration).
+  without a per-wearer calibration). ``baselines.feature_z``: a non-learned per-wearer
+  score, the window's summary features as z-scores against the wearer's calibration walk
+  (:func:`feature_z_scores`).
 - A window is positive when at least half of its samples are inside a conflict episode
   (:func:`exohil.learning.anomaly.window_labels`); AUC over all windows of the scenario.
 - Detectors: the VAE with inputs both / torque / encoder, and two baselines on the same windows
@@ -107,7 +109,7 @@ __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "F
            "run_benchmark", "run_validation", "train_from_source", "train_anomaly_model",
            "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S",
            "wearer_bootstrap_auc", "supervised_ceiling", "supervised_ceiling_cnn",
-           "window_summary_features"]
+           "window_summary_features", "feature_z_scores"]
 
 
 #: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``:
@@ -309,6 +311,25 @@ def window_summary_features(X) -> np.ndarray:
     edges = [1, 2, 4, 8, 14, max(P.shape[1], 15)]
     f += [P[:, a:b].sum(1) for a, b in zip(edges[:-1], edges[1:], strict=True)]
     return np.concatenate(f, axis=1)
+
+
+def feature_z_scores(X, wearers, cal) -> np.ndarray:
+    """A non-learned baseline: each window's :func:`window_summary_features` as z-scores
+    against its wearer's calibration windows (``cal[w]``: the mean and SD of each feature
+    over that wearer's normal walk), scored by the mean squared z and divided by the median
+    of the calibration windows' own scores (the VAE's per-wearer step). Needs no training
+    data at all, only each wearer's normal walk. ``wearers``: the wearer of each window."""
+    X = np.asarray(X)
+    g = np.asarray(wearers)
+    out = np.full(len(X), np.nan)
+    for w in dict.fromkeys(g.tolist()):
+        fc = window_summary_features(cal[w])
+        mu, sd = fc.mean(0), fc.std(0) + 1e-9
+        med = float(np.median(np.mean(((fc - mu) / sd) ** 2, axis=1)))
+        k = g == w
+        out[k] = np.mean(((window_summary_features(X[k]) - mu) / sd) ** 2, axis=1) / med
+    out[~np.all(np.isfinite(X), axis=(1, 2))] = np.nan
+    return out
 
 
 def _standardise_windows(X, Xcal) -> np.ndarray:
@@ -886,6 +907,14 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
             base_raw["template_energy"][sc][sev]["torque"] = auc(se, y)
             base_cal["template_energy"][sc][sev]["torque"] = auc(
                 se / np.array([emed[w] for w in wid]), y)
+    # non-learned, per wearer by construction: feature z-scores against the calibration walk
+    base_raw["feature_z"], base_cal["feature_z"] = table(), table()
+    for (sc, sev), (X, y, _, wid) in test.items():
+        for inputs in INPUTS:
+            sz = feature_z_scores(X[:, :, ch[inputs]], wid,
+                                  {w: Xcal[w][:, :, ch[inputs]] for w in test_w})
+            base_raw["feature_z"][sc][sev][inputs] = base_cal["feature_z"][sc][sev][inputs] = \
+                auc(sz, y)
     short_fused = {}
     for sc in cfg.scenarios:
         short = None
@@ -1133,6 +1162,11 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
                 ss.append(np.mean(Xw[:, :, ti] ** 2, axis=(1, 2)) / med)
                 yy.append(y)
             energy[sc] = {"torque": auc(np.concatenate(ss), np.concatenate(yy))}
+    feature_z = {sc: {inp: auc(np.concatenate([feature_z_scores(
+        Xte[w, sc][0][:, :, _channel_index(spec_both, inp)], np.full(len(Xte[w, sc][1]), w),
+        {w: Xcal[w][:, :, _channel_index(spec_both, inp)]}) for w in train_w]),
+        np.concatenate([Xte[w, sc][1] for w in train_w])) for inp in INPUTS}
+        for sc in cfg.scenarios}
     ceiling = None
     if cfg.supervised_ceiling:
         gl = [[int(w) for w in g] for g in groups]
@@ -1156,7 +1190,8 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         "auc_uncalibrated": out_raw, "auc_wearer_calibrated": out_cal,
         "auc_per_wearer": per_w,
         "variants": _by_variant(fused),
-        "baselines": {"template_energy": energy} if energy is not None else {},
+        "baselines": {"feature_z": feature_z,
+                      **({"template_energy": energy} if energy is not None else {})},
         **({"supervised_ceiling": ceiling} if ceiling is not None else {}),
         "conflict_kinds": {sc: [kinds[w, sc] for w in train_w] for sc in cfg.scenarios},
         "validation_wearers": [source.wearer_ids[w] for w in train_w],
