@@ -98,7 +98,8 @@ def test_multiscale_and_fusion_variants_are_reported():
                   severities=("medium",), short_window_s=0.4, iforest_trees=5,
                   timing_reps=5)
     want = {"log_z", "modality_fusion_max", "modality_fusion_poe", "late_fusion_max",
-            "late_fusion_poe", "short_only", "multiscale_max", "multiscale_poe"}
+            "late_fusion_poe", "short_only", "multiscale_max", "multiscale_poe",
+            "vae_feature_z_max"}
     val = anomaly_bench.run_validation(replace(cfg, supervised_ceiling=True), folds=3)
     bench = anomaly_bench.run_benchmark(cfg)
     for model in ("gbm", "cnn"):

@@ -26,7 +26,8 @@ Protocol
   windows built with the training wearers' pooled template (what a saved model gives
   without a per-wearer calibration). ``baselines.feature_z``: a non-learned per-wearer
   score, the window's summary features as z-scores against the wearer's calibration walk
-  (:func:`feature_z_scores`).
+  (:func:`feature_z_scores`); ``variants.vae_feature_z_max`` (calibrated runs, medium): the
+  larger of the calibrated VAE score and that z-score, per window.
 - A window is positive when at least half of its samples are inside a conflict episode
   (:func:`exohil.learning.anomaly.window_labels`); AUC over all windows of the scenario.
 - Detectors: the VAE with inputs both / torque / encoder, and two baselines on the same windows
@@ -909,12 +910,15 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                 se / np.array([emed[w] for w in wid]), y)
     # non-learned, per wearer by construction: feature z-scores against the calibration walk
     base_raw["feature_z"], base_cal["feature_z"] = table(), table()
+    vae_fz = {sc: {} for sc in cfg.scenarios}    # variant: max(VAE score, feature_z)
     for (sc, sev), (X, y, _, wid) in test.items():
         for inputs in INPUTS:
             sz = feature_z_scores(X[:, :, ch[inputs]], wid,
                                   {w: Xcal[w][:, :, ch[inputs]] for w in test_w})
             base_raw["feature_z"][sc][sev][inputs] = base_cal["feature_z"][sc][sev][inputs] = \
                 auc(sz, y)
+            if sev == "medium" and calibrated:
+                vae_fz[sc][inputs] = auc(np.fmax(heads[sc][inputs][0], sz), y)
     short_fused = {}
     for sc in cfg.scenarios:
         short = None
@@ -987,6 +991,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                      "residual_weighted": medium(auc_w),
                      "wearer_calibrated_two_sided": medium(auc_2s),
                      **({"population_template_uncalibrated": auc_pop} if auc_pop else {}),
+                     **({"vae_feature_z_max": vae_fz} if calibrated else {}),
                      **_by_variant(short_fused)},
         "variants_by_severity": {"uncalibrated": auc_raw, "wearer_calibrated": auc_cal,
                                  "residual_weighted": auc_w,
@@ -1162,11 +1167,18 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
                 ss.append(np.mean(Xw[:, :, ti] ** 2, axis=(1, 2)) / med)
                 yy.append(y)
             energy[sc] = {"torque": auc(np.concatenate(ss), np.concatenate(yy))}
-    feature_z = {sc: {inp: auc(np.concatenate([feature_z_scores(
-        Xte[w, sc][0][:, :, _channel_index(spec_both, inp)], np.full(len(Xte[w, sc][1]), w),
-        {w: Xcal[w][:, :, _channel_index(spec_both, inp)]}) for w in train_w]),
-        np.concatenate([Xte[w, sc][1] for w in train_w])) for inp in INPUTS}
-        for sc in cfg.scenarios}
+    feature_z, vae_fz = {sc: {} for sc in cfg.scenarios}, {sc: {} for sc in cfg.scenarios}
+    for sc in cfg.scenarios:
+        y = np.concatenate([Xte[w, sc][1] for w in train_w])
+        for inp in INPUTS:
+            idx = _channel_index(spec_both, inp)
+            fz = np.concatenate([feature_z_scores(
+                Xte[w, sc][0][:, :, idx], np.full(len(Xte[w, sc][1]), w),
+                {w: Xcal[w][:, :, idx]}) for w in train_w])
+            feature_z[sc][inp] = auc(fz, y)
+            s_cal = np.concatenate([scores[inp, w, sc][0] / scores[inp, w, sc][2]
+                                    for w in train_w])
+            vae_fz[sc][inp] = auc(np.fmax(s_cal, fz), y)
     ceiling = None
     if cfg.supervised_ceiling:
         gl = [[int(w) for w in g] for g in groups]
@@ -1189,7 +1201,8 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         "auc": out_cal if cfg.calibration == "wearer" else out_raw,
         "auc_uncalibrated": out_raw, "auc_wearer_calibrated": out_cal,
         "auc_per_wearer": per_w,
-        "variants": _by_variant(fused),
+        "variants": {**_by_variant(fused),
+                     **({"vae_feature_z_max": vae_fz} if cfg.calibration == "wearer" else {})},
         "baselines": {"feature_z": feature_z,
                       **({"template_energy": energy} if energy is not None else {})},
         **({"supervised_ceiling": ceiling} if ceiling is not None else {}),
