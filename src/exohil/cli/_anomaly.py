@@ -99,9 +99,10 @@ def benchmark_anomaly(
         None, "--vae-seed", help="Seed of the VAEs' training only (default: --seed, which "
         "also seeds the cohort and the recordings): the seed spread of the detectors."),
     supervised_ceiling: bool = typer.Option(
-        False, "--supervised-ceiling", help="With --validate: also fit a supervised "
-        "classifier (the other folds' labels: an oracle) on summary features of the same "
-        "windows, the bound to read the detector against (supervised_ceiling in the JSON)."),
+        False, "--supervised-ceiling", help="With --validate: also fit supervised "
+        "classifiers (the other folds' labels: an oracle) on the same windows, gradient "
+        "boosting on summary features and a small CNN: what the windows carry, to read the "
+        "detector against (supervised_ceiling in the JSON)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines.

@@ -155,8 +155,9 @@ class BenchConfig:
     #: resamples of the wearer-level bootstrap of the headline AUCs (``auc_ci95``,
     #: ``auc_difference``; :func:`wearer_bootstrap_auc`)
     n_boot: int = 2000
-    #: --validate only: also fit a *supervised* classifier (labels of the other folds, an
-    #: oracle) on summary features of the same windows (``supervised_ceiling`` in the JSON)
+    #: --validate only: also fit *supervised* classifiers (labels of the other folds, an
+    #: oracle) on the same windows: gradient boosting on summary features and a small CNN
+    #: (``supervised_ceiling`` in the JSON)
     supervised_ceiling: bool = False
     extra: dict = field(default_factory=dict)
 
@@ -289,9 +290,9 @@ def wearer_bootstrap_auc(scores, labels, wearers, *, n_boot: int = 2000, seed: i
         both = np.isfinite(sa) & np.isfinite(sb)
         a2, full_a = aucs(np.where(both, sa, np.nan))
         b, full_b = aucs(np.where(both, sb, np.nan))
-        d, full = a2 - b, full_a
+        d = a2 - b
         ok = np.isfinite(d) & (len(keys) >= 2)
-        out.update({"difference": full - full_b,
+        out.update({"difference": full_a - full_b,
                     "difference_ci95": [float(np.percentile(d[ok], 2.5)),
                                         float(np.percentile(d[ok], 97.5))]
                     if ok.any() else [float("nan")] * 2,
@@ -301,7 +302,8 @@ def wearer_bootstrap_auc(scores, labels, wearers, *, n_boot: int = 2000, seed: i
 
 
 def window_summary_features(X) -> np.ndarray:
-    """Per-channel summary of windows ``(n, T, C)`` for the supervised ceiling: mean, SD,
+    """Per-channel summary of windows ``(n, T, C)`` (:func:`feature_z_scores`,
+    :func:`supervised_ceiling`): mean, SD,
     RMS, max |x|, mean |first difference|, and the power in five bands of the window's
     spectrum (FFT bins 1, 2-3, 4-7, 8-13, 14+: at 50 Hz and 1 s, 1 / 2-3 / 4-7 / 8-13 /
     14-25 Hz). ``(n, 10 C)``."""
@@ -312,6 +314,11 @@ def window_summary_features(X) -> np.ndarray:
     edges = [1, 2, 4, 8, 14, max(P.shape[1], 15)]
     f += [P[:, a:b].sum(1) for a, b in zip(edges[:-1], edges[1:], strict=True)]
     return np.concatenate(f, axis=1)
+
+
+def _feature_z(F, Fcal) -> np.ndarray:
+    """Summary features ``F`` as z-scores against one wearer's calibration features."""
+    return (F - Fcal.mean(0)) / (Fcal.std(0) + 1e-9)
 
 
 def feature_z_scores(X, wearers, cal) -> np.ndarray:
@@ -325,10 +332,9 @@ def feature_z_scores(X, wearers, cal) -> np.ndarray:
     out = np.full(len(X), np.nan)
     for w in dict.fromkeys(g.tolist()):
         fc = window_summary_features(cal[w])
-        mu, sd = fc.mean(0), fc.std(0) + 1e-9
-        med = float(np.median(np.mean(((fc - mu) / sd) ** 2, axis=1)))
+        med = float(np.median(np.mean(_feature_z(fc, fc) ** 2, axis=1)))
         k = g == w
-        out[k] = np.mean(((window_summary_features(X[k]) - mu) / sd) ** 2, axis=1) / med
+        out[k] = np.mean(_feature_z(window_summary_features(X[k]), fc) ** 2, axis=1) / med
     out[~np.all(np.isfinite(X), axis=(1, 2))] = np.nan
     return out
 
@@ -394,16 +400,14 @@ def supervised_ceiling(test, cal, groups, *, seed: int = 0) -> float:
     calibration walks of the other folds' wearers and scores the fold. Features:
     :func:`window_summary_features`, standardised per wearer against its own calibration
     windows (the unsupervised detectors' per-wearer step). It uses labels no robot has, so
-    it is not a detector to ship; a low value says the windows, not the detector, are what
-    limits the AUC. Returns the pooled AUC over all wearers.
+    it is not a detector to ship; it bounds what this model finds in these windows (a
+    stronger model may find more: :func:`supervised_ceiling_cnn`). Returns the pooled AUC
+    over all wearers.
     """
     from sklearn.ensemble import HistGradientBoostingClassifier
-
-    def z(F, w):
-        Fc = window_summary_features(cal[w])
-        return (F - Fc.mean(0)) / (Fc.std(0) + 1e-9)
-    F = {w: z(window_summary_features(test[w][0]), w) for w in test}
-    Fn = {w: z(window_summary_features(cal[w]), w) for w in test}
+    Fc = {w: window_summary_features(cal[w]) for w in test}
+    F = {w: _feature_z(window_summary_features(test[w][0]), Fc[w]) for w in test}
+    Fn = {w: _feature_z(Fc[w], Fc[w]) for w in test}
     S, Y = [], []
     for g in groups:
         tr = [w for w in test if w not in g]
