@@ -32,28 +32,39 @@ def cohort_file(tmp_path_factory):
 
 def test_train_anomaly_cli_writes_a_loadable_model(cohort_file, tmp_path):
     out = tmp_path / "vae.npz"
-    r = CliRunner().invoke(app, ["train", "anomaly", "--cohort", str(cohort_file), "--out",
-                                 str(out), "--seconds", "6", "--epochs", "2", "--inputs",
-                                 "torque", "--source", "synthetic", "--json"])
+    base = ["train", "anomaly", "--cohort", str(cohort_file), "--out", str(out), "--seconds",
+            "6", "--epochs", "2", "--source", "synthetic", "--json"]
+    r = CliRunner().invoke(app, base)
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout.strip().splitlines()[-1])
-    # default: phase-template deviation channels, the cohort's pooled template in the file
+    # default: the benchmark's multimodal detector, the torque deviations from the phase
+    # template (the encoders enter through the phase), the cohort's pooled template in the file
     assert res["channels"] == ["dev_tau_spring_knee_l", "dev_tau_spring_knee_r"]
+    assert res["detector"] == "both" and res["modalities"] == ["torque", "encoder"]
     assert "stand-in" in res["source"] and res["template"] == "population"
     det = load_detector(out, expect=WindowSpec(inputs="torque", template="torque"))
     assert det.threshold_ == pytest.approx(res["threshold"])
     assert det.template_.kind == "population"
     assert det.template_.channels == ("tau_spring_knee_l", "tau_spring_knee_r")
     det.streaming_scorer(1e-3)                     # usable without a per-wearer step
-    r = CliRunner().invoke(app, ["train", "anomaly", "--cohort", str(cohort_file), "--out",
-                                 str(out), "--seconds", "6", "--epochs", "2", "--inputs",
-                                 "torque", "--source", "synthetic", "--template", "none",
-                                 "--json"])
-    assert r.exit_code == 0, r.output
+    # the interaction torque alone: raw torque windows, no phase, no template
+    for extra in (["--inputs", "torque"], ["--inputs", "torque", "--template", "none"],
+                  ["--inputs", "torque", "--template", "none", "--ablation", "channels"]):
+        r = CliRunner().invoke(app, base + extra)
+        assert r.exit_code == 0, r.output
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+        assert res["channels"] == ["tau_spring_knee_l", "tau_spring_knee_r"]
+        assert res["template"] is None and res["modalities"] == ["torque"]
+        assert load_detector(out, expect=WindowSpec(inputs="torque")).template_ is None
+    # the earlier rounds' "torque" model (channel subset: the template at the encoder phase)
+    r = CliRunner().invoke(app, base + ["--inputs", "torque", "--ablation", "channels"])
     res = json.loads(r.stdout.strip().splitlines()[-1])
-    assert res["channels"] == ["tau_spring_knee_l", "tau_spring_knee_r"]
-    assert res["template"] is None
-    assert load_detector(out, expect=WindowSpec(inputs="torque")).template_ is None
+    assert res["channels"] == ["dev_tau_spring_knee_l", "dev_tau_spring_knee_r"]
+    assert res["modalities"] == ["torque", "encoder"]
+    r = CliRunner().invoke(app, base + ["--inputs", "both_channels"])
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["channels"] == ["dev_tau_spring_knee_l", "dev_tau_spring_knee_r", "q_knee_l",
+                               "q_knee_r", "phase_sin", "phase_cos"]
 
 
 def test_train_anomaly_cli_bad_input_is_an_error(cohort_file, tmp_path):
@@ -61,6 +72,10 @@ def test_train_anomaly_cli_bad_input_is_an_error(cohort_file, tmp_path):
                                  str(tmp_path / "m.npz"), "--inputs", "emg", "--source",
                                  "synthetic"])
     assert r.exit_code == 2 and "inputs" in r.output
+    r = CliRunner().invoke(app, ["train", "anomaly", "--cohort", str(cohort_file), "--out",
+                                 str(tmp_path / "m.npz"), "--ablation", "sensors", "--source",
+                                 "synthetic"])
+    assert r.exit_code == 2 and "ablation" in r.output
     r = CliRunner().invoke(app, ["train", "anomaly", "--cohort", str(tmp_path / "none.h5"),
                                  "--out", str(tmp_path / "m.npz")])
     assert r.exit_code == 2
@@ -77,11 +92,17 @@ def test_benchmark_cli_json_layout(monkeypatch, tmp_path):
     # the stand-in has no recording modes; the default calibration is per wearer
     assert res["protocol"] == {"train_mode": None, "mode": None, "torque": "spring",
                                "calibration": "wearer", "template": "torque",
-                               "score_pool_s": anomaly_bench.SCORE_POOL_S}
+                               "score_pool_s": anomaly_bench.SCORE_POOL_S,
+                               "ablation": "modalities"}
+    # every detector uses exactly the modalities its name says
+    assert {n: d["modalities"] for n, d in res["detectors"].items()} == {
+        "both": ["torque", "encoder"], "torque": ["torque"], "encoder": ["encoder"],
+        "both_channels": ["torque", "encoder"]}
     assert res["variants"]["wearer_calibrated"] == res["auc"]
     for sc, ci in res["auc_ci95"].items():       # the wearer bootstrap of the headline
-        assert set(ci) == {"both", "torque", "encoder"}
-        assert set(res["auc_difference"][sc]) == {"both_minus_torque", "both_minus_encoder"}
+        assert set(ci) == {"both", "torque", "encoder", "both_channels"}
+        assert set(res["auc_difference"][sc]) == {"both_minus_torque", "both_minus_encoder",
+                                                  "both_minus_both_channels"}
         d = res["auc_difference"][sc]["both_minus_torque"]
         if d["difference"] is not None and res["auc"][sc]["both"] is not None:
             assert d["difference"] == pytest.approx(res["auc"][sc]["both"]
@@ -90,13 +111,13 @@ def test_benchmark_cli_json_layout(monkeypatch, tmp_path):
                                     "wearer_calibrated_two_sided",
                                     "population_template_uncalibrated"}
     for sc in ("asynchronisation", "imbalance", "holding"):
-        assert set(res["auc"][sc]) == {"both", "torque", "encoder"}
+        assert set(res["auc"][sc]) == {"both", "torque", "encoder", "both_channels"}
         assert set(res["auc_by_severity"][sc]) == {"medium"}
         assert res["auc_by_severity"][sc]["medium"] == res["auc"][sc]
         for b in ("pca", "iforest"):
-            assert set(res["baselines"][b][sc]) == {"both", "torque", "encoder"}
-        assert set(res["baselines"]["template_energy"][sc]) == {"torque"}
-        assert set(res["baselines"]["feature_z"][sc]) == {"both", "torque", "encoder"}
+            assert set(res["baselines"][b][sc]) == set(res["auc"][sc])
+        assert set(res["baselines"]["template_energy"][sc]) == {"both"}
+        assert set(res["baselines"]["feature_z"][sc]) == set(res["auc"][sc])
         for v in res["auc"][sc].values():
             assert v is None or 0.0 <= v <= 1.0
     case = res["cases"][0]

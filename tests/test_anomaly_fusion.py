@@ -102,16 +102,17 @@ def test_multiscale_and_fusion_variants_are_reported():
             "vae_feature_z_max"}
     val = anomaly_bench.run_validation(replace(cfg, supervised_ceiling=True), folds=3)
     bench = anomaly_bench.run_benchmark(cfg)
+    detectors = {"both", "torque", "encoder", "both_channels"}
     for model in ("gbm", "cnn"):
-        assert set(val["supervised_ceiling"][model]["imbalance"]) == {"both", "torque",
-                                                                       "encoder"}
+        assert set(val["supervised_ceiling"][model]["imbalance"]) == detectors
     for res in (val, bench):
         assert want <= set(res["variants"])
         for name in want:
             for v in res["variants"][name]["imbalance"].values():
                 assert math.isnan(v) or 0.0 <= v <= 1.0
-        assert set(res["variants"]["multiscale_max"]["imbalance"]) == {"both", "torque",
-                                                                       "encoder"}
+        assert set(res["variants"]["multiscale_max"]["imbalance"]) == detectors
+        # the modality split is of the model with both modalities as channels
+        assert set(res["variants"]["modality_fusion_max"]["imbalance"]) == {"both_channels"}
     # the headline is unchanged by the variant: the same run without it
     plain = anomaly_bench.run_validation(replace(cfg, short_window_s=None), folds=3)
     assert plain["auc"] == val["auc"] and "multiscale_max" not in plain["variants"]
@@ -150,9 +151,10 @@ def test_modality_split_of_the_both_model_picks_the_torque_and_encoder_channels(
         c = np.empty((80, len(names)))
         c[:, tau], c[:, ~tau] = calA[w], calB[w]
         calboth[w] = c
+    specs = {i: spec.with_inputs(i) for i in ("both", "torque", "encoder")}
     res = anomaly_bench._fusion_variants({"both": both, "torque": A, "encoder": B},
                                          {"both": calboth, "torque": calA, "encoder": calB},
-                                         y, wid, spec)
+                                         y, wid, specs)
     for rule in ("max", "poe"):
         assert res[f"modality_fusion_{rule}"]["both"] == pytest.approx(
             res[f"late_fusion_{rule}"]["both"], abs=1e-12)

@@ -284,3 +284,48 @@ def test_spec_and_template_validation():
         t.subset(("c",))
     with pytest.raises(ParameterError):
         t.deviation(np.zeros((4, 3)), np.zeros(4))
+
+
+def test_modalities_of_a_layout():
+    """A torque layout with a template depends on the encoders through the phase."""
+    assert SPEC.modalities == ("torque", "encoder")
+    assert SPEC.with_inputs("torque").modalities == ("torque", "encoder")
+    assert SPEC.with_inputs("torque").raw_layout().modalities == ("torque",)
+    assert SPEC.with_inputs("encoder").modalities == ("encoder",)
+    assert SPEC.raw_layout().modalities == ("torque", "encoder")
+
+
+def test_detector_specs_of_both_ablations():
+    from exohil.learning.anomaly_bench import detector_specs
+    mod = detector_specs(SPEC)
+    assert set(mod) == {"both", "torque", "encoder", "both_channels"}
+    assert mod["both"].channels == ("dev_tau_spring_knee_l", "dev_tau_spring_knee_r")
+    assert mod["torque"].channels == ("tau_spring_knee_l", "tau_spring_knee_r")
+    assert mod["torque"].template_channels == ()
+    assert mod["both_channels"] == SPEC
+    ch = detector_specs(SPEC, "channels")
+    assert ch == {i: SPEC.with_inputs(i) for i in ("both", "torque", "encoder")}
+    raw = SPEC.raw_layout()                       # without a template the two agree
+    assert detector_specs(raw) == detector_specs(raw, "channels")
+    with pytest.raises(ParameterError, match="ablation"):
+        detector_specs(SPEC, "sensors")
+
+
+def test_benchmark_layout_holds_every_detectors_channels():
+    """The combined windows: the template layout's channels, then the raw torque, each
+    column equal to the windows of that detector's own layout."""
+    from exohil.learning.anomaly_bench import _Layout, detector_specs, windows_of
+    tau, q, ph = stream(3000, seed=2)
+    rec = {"tau_spring": tau, "q": q, "phase": np.mod(ph, 2 * np.pi),
+           "label": np.zeros(len(ph), bool), "time_s": np.arange(len(ph)) / 100.0}
+    specs = detector_specs(SPEC)
+    lay = _Layout(specs, SPEC)
+    tpl = fit_template(tau, q, ph, SPEC)
+    X, y, t_end = lay.windows(rec, template=tpl)
+    for name, spec in specs.items():
+        own = windows_of(rec, spec, template=tpl if spec.template_channels else None)[0]
+        np.testing.assert_array_equal(X[:, :, lay.index[name]], own)
+    assert X.shape[2] == SPEC.n_channels + 2
+    short, n_sub = lay.short(0.3)
+    assert n_sub == 2 and short.specs["torque"].window_s == 0.3
+    assert _Layout(detector_specs(SPEC, "channels"), SPEC).extra is None

@@ -15,7 +15,15 @@ from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show
 def train_anomaly(
     cohort: Path = typer.Option(..., "--cohort", help="Cohort file (exohil cohort generate)."),
     out: Path = typer.Option(..., "--out", help="Model file to write (.npz)."),
-    inputs: str = typer.Option("both", help="both | torque | encoder"),
+    inputs: str = typer.Option("both", help="Which of the benchmark's detectors: both (the "
+                               "multimodal one: with the torque template, the torque "
+                               "deviations at the encoder phase) | torque (the interaction "
+                               "torque alone) | encoder | both_channels (the paper's torque, "
+                               "angle and phase channels); see --ablation."),
+    ablation: str = typer.Option("modalities", help="What --inputs names: modalities "
+                                 "(default; each detector uses exactly the modalities of "
+                                 "its name) | channels (the channel subsets of the paper's "
+                                 "layout, the earlier rounds' ablation)."),
     window_s: float = typer.Option(1.0, "--window-s", help="Window length (s)."),
     stride_s: float = typer.Option(0.1, "--stride-s", help="Window stride (s)."),
     feature_rate_hz: float = typer.Option(50.0, "--feature-rate-hz",
@@ -51,7 +59,7 @@ def train_anomaly(
                                            seconds=seconds, epochs=epochs, seed=seed,
                                            source=source, progress=adv, mode=mode,
                                            torque=torque, template=template,
-                                           score_pool_s=pool)
+                                           score_pool_s=pool, ablation=ablation)
     det.save(out)
     summary["model"] = str(out)
     if json_:
@@ -80,6 +88,13 @@ def benchmark_anomaly(
     template: str = typer.Option("torque", help="Phase-template deviation channels: torque "
                                  "(default) | torque+angle | none (the paper's raw windows); "
                                  "templates from each wearer's normal walking."),
+    ablation: str = typer.Option("modalities", help="The ablation's detectors: modalities "
+                                 "(default: both = the multimodal detector, torque = the "
+                                 "interaction torque alone, encoder = the angle and phase "
+                                 "alone, plus both_channels, the paper's channel layout) | "
+                                 "channels (the channel subsets of the paper's layout; with a "
+                                 "template its torque model uses the encoder phase: the "
+                                 "earlier rounds' numbers)."),
     validate: bool = typer.Option(False, "--validate", help="Instead: k-fold validation over "
                                   "the training wearers only (how the settings were chosen)."),
     folds: int = typer.Option(4, help="Folds of --validate."),
@@ -123,7 +138,7 @@ def benchmark_anomaly(
 
     cfg = replace(QUICK if quick else FULL, seed=seed, source=source, mode=mode,
                   train_mode=train_mode, torque=torque, calibration=calibration,
-                  template=template)
+                  template=template, ablation=ablation)
     if window_s is not None:
         cfg = replace(cfg, window_s=window_s)
     if short_window_s is not None:
@@ -166,7 +181,7 @@ def benchmark_anomaly(
         res = run_benchmark(cfg, out_dir=out, progress=adv)
     pool = cfg.score_pool_s
     say(f"source: {res['source']}; torque {torque}, calibration {calibration}, "
-        f"template {template}, score "
+        f"template {template}, ablation {ablation}, score "
         + ("window MSE" if pool is None else f"largest {pool:g} s run of the window"))
     say(f"{'scenario':<18}{'both':>8}{'torque':>8}{'encoder':>9}{'pca':>8}{'iforest':>9}"
         "   (AUC, medium severity)")

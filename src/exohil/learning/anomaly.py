@@ -226,6 +226,20 @@ class WindowSpec:
         return {"both": tau + enc, "torque": tau, "encoder": enc}[self.inputs]
 
     @property
+    def modalities(self) -> tuple[str, ...]:
+        """The measured modalities this layout's features depend on, of ``("torque",
+        "encoder")``: the interaction torque, and the joint kinematics (the angle channels,
+        and the encoder-driven gait phase, which the phase channels carry and by which a
+        phase template indexes its bins). So a ``"torque"`` layout *with* a template uses
+        both: its torque deviations are taken against the template at the encoder phase."""
+        out = []
+        if self.inputs != "encoder":
+            out.append("torque")
+        if self.inputs != "torque" or self.template_channels:
+            out.append("encoder")
+        return tuple(out)
+
+    @property
     def uses_dob(self) -> bool:
         """True when the torque channels need the disturbance-observer estimate tau_hat."""
         return self.inputs != "encoder" and self.torque != "spring"

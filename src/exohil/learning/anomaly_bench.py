@@ -30,7 +30,15 @@ Protocol
   larger of the calibrated VAE score and that z-score, per window.
 - A window is positive when at least half of its samples are inside a conflict episode
   (:func:`exohil.learning.anomaly.window_labels`); AUC over all windows of the scenario.
-- Detectors: the VAE with inputs both / torque / encoder, and two baselines on the same windows
+- Detectors (:func:`detector_specs`, ``BenchConfig.ablation``): the paper's ablation by
+  modality. "both" is the multimodal detector (with the default template: the torque's
+  deviations from the wearer's template at the encoder-driven phase; the encoders enter
+  through that phase, not as channels), "torque" the interaction torque alone (raw torque
+  windows: no phase, no template), "encoder" the angle and phase channels alone, and
+  "both_channels" the paper's channel layout (torque deviations, angles, phase) with the
+  template, which was "both" until the seventh session. ``ablation="channels"``
+  (``--ablation channels``) restores the earlier ablation, whose "torque" model used the
+  encoder phase through its template. Two baselines on the same windows
   (PCA reconstruction error, isolation forest); ``variants.residual_weighted``: the same VAEs
   scored with per-channel residual weights (``channel_weighting="residual"``);
   ``variants.uncalibrated`` / ``variants.wearer_calibrated``: raw scores / scores divided by
@@ -40,13 +48,14 @@ Protocol
   medium-severity AUC of each held-out wearer alone. ``auc_ci95``: the 95 % interval of
   each headline AUC from a bootstrap over the held-out *wearers* (whole wearers resampled
   with replacement, their windows pooled: :func:`wearer_bootstrap_auc`);
-  ``auc_difference``: "both" minus each single input on the same resamples (the paper's
+  ``auc_difference``: "both" minus each other detector on the same resamples (the paper's
   multimodal claim), with its interval and the share of resamples where it is <= 0.
 - Calibrated-fusion variants (medium severity, also in :func:`run_validation`; fourth
   round, none is the default): ``variants.log_z`` scores each window by :func:`log_z`
   against its wearer's calibration windows (a log-normal model: the normal median *and*
-  spread); ``variants.modality_fusion_{max,poe}`` splits the "both" VAE's reconstruction
-  error into its torque and encoder channels, calibrates each part by :func:`log_z` and fuses
+  spread); ``variants.modality_fusion_{max,poe}`` splits the reconstruction error of the VAE
+  with both modalities as channels ("both_channels"; "both" with ``ablation="channels"``)
+  into its torque and encoder channels, calibrates each part by :func:`log_z` and fuses
   them (:func:`fuse_z`: max, or product of experts = sum of log tail probabilities);
   ``variants.late_fusion_{max,poe}`` does the same with the torque-only and encoder-only
   VAEs. With ``BenchConfig.short_window_s`` (``--short-window-s``): a second VAE per input
@@ -62,15 +71,19 @@ Protocol
 JSON (:func:`run_benchmark`)::
 
     {"benchmark": "anomaly", "source": ..., "protocol": {"train_mode", "mode", "torque",
-     "calibration", "template", "score_pool_s"}, "auc": {SCENARIO: {"both", "torque", "encoder"}},
-     "auc_ci95": {SCENARIO: {INPUT: [lo, hi]}},
-     "auc_difference": {SCENARIO: {"both_minus_torque" | "both_minus_encoder":
+     "calibration", "template", "score_pool_s", "ablation"},
+     "detectors": {DETECTOR: {"inputs", "template", "modalities", "channels"}},
+     "auc": {SCENARIO: {"both", "torque", "encoder", "both_channels"}},
+     "auc_ci95": {SCENARIO: {DETECTOR: [lo, hi]}},
+     "auc_difference": {SCENARIO: {"both_minus_torque" | "both_minus_encoder" |
+                                   "both_minus_both_channels":
                                    {"difference", "difference_ci95", "p_not_above"}}},
      "auc_by_severity": {SCENARIO: {LEVEL: {"both", "torque", "encoder"}}},
      "baselines": {"pca": {SCENARIO: {...}}, "iforest": {SCENARIO: {...}}},
      "timings": {...}, "machine": {...}, "cases": [...], "config": {...}, "figures": [...]}
 
-``auc`` is at ``medium`` severity. ``cases`` follows the project's benchmark convention.
+``auc`` is at ``medium`` severity ("both_channels" only with a template in the
+modalities ablation). ``cases`` follows the project's benchmark convention.
 """
 
 from __future__ import annotations
@@ -106,11 +119,15 @@ CALIBRATIONS = ("none", "wearer")
 
 FUSIONS = ("max", "poe")
 
+#: ``BenchConfig.ablation``: what the detectors "both" / "torque" / "encoder" are
+#: (:func:`detector_specs`)
+ABLATIONS = ("modalities", "channels")
+
 __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "FULL",
            "run_benchmark", "run_validation", "train_from_source", "train_anomaly_model",
            "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S",
            "wearer_bootstrap_auc", "supervised_ceiling", "supervised_ceiling_cnn",
-           "window_summary_features", "feature_z_scores"]
+           "window_summary_features", "feature_z_scores", "ABLATIONS", "detector_specs"]
 
 
 #: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``:
@@ -155,6 +172,10 @@ class BenchConfig:
     #: resamples of the wearer-level bootstrap of the headline AUCs (``auc_ci95``,
     #: ``auc_difference``; :func:`wearer_bootstrap_auc`)
     n_boot: int = 2000
+    #: what the detectors are (:func:`detector_specs`): "modalities" (default since the
+    #: seventh session: each uses exactly the modalities its name says) or "channels" (the
+    #: channel subsets of the paper's layout, the ablation of the earlier rounds)
+    ablation: str = "modalities"
     #: --validate only: also fit *supervised* classifiers (labels of the other folds, an
     #: oracle) on the same windows: gradient boosting on summary features and a small CNN
     #: (``supervised_ceiling`` in the JSON)
@@ -208,14 +229,78 @@ def windows_of(rec: dict, spec: WindowSpec, template=None):
     return X, y, t_end
 
 
+def detector_specs(spec_both: WindowSpec, ablation: str = "modalities") -> dict:
+    """The benchmark's VAE detectors by name, each with its layout (docs/anomaly.md, "Which
+    modalities each detector uses").
+
+    ``spec_both``: the paper's channel layout (torque, angle and phase channels; the torque
+    channels as template deviations when it has a template). ``ablation="channels"`` (the
+    earlier rounds): "both" / "torque" / "encoder" are its channel subsets; with a template
+    the "torque" model then still uses the encoders, through the phase that indexes the
+    template (:attr:`WindowSpec.modalities`), so it is not a single-modality detector.
+    ``"modalities"`` (default): every detector uses exactly the modalities its name says.
+    With a template: "both" = the torque deviations from the template at the encoder phase,
+    without raw angle or phase channels (the multimodal design chosen on validation: the
+    raw phase channels' reconstruction error is anti-informative for imbalance); "torque" =
+    the raw torque windows (no phase, no template: the interaction torque alone); "encoder"
+    = the angle and phase channels; "both_channels" = ``spec_both`` itself (the paper's
+    channels with the template, the "both" of the earlier rounds). Without a template the
+    two ablations are the same three detectors (the paper's layout and its subsets).
+    """
+    if ablation not in ABLATIONS:
+        raise ParameterError(f"ablation must be one of {ABLATIONS}, got {ablation!r}")
+    sub = {inputs: spec_both.with_inputs(inputs) for inputs in INPUTS}
+    if ablation == "channels" or not spec_both.template_channels:
+        return sub
+    out = {"both": sub["torque"], "torque": sub["torque"].raw_layout(),
+           "encoder": sub["encoder"], "both_channels": spec_both}
+    for name, spec in out.items():
+        want = ("torque", "encoder") if name.startswith("both") else (name,)
+        assert spec.modalities == want, (name, spec.modalities)
+    return out
+
+
+def _describe(specs: dict) -> dict:
+    """{detector: {"inputs", "template", "modalities", "channels"}} for the JSON."""
+    return {n: {"inputs": s.inputs, "template": s.template, "modalities": list(s.modalities),
+                "channels": list(s.channels)} for n, s in specs.items()}
+
+
+class _Layout:
+    """Windows holding every channel the benchmark's detectors need (``specs``, from
+    :func:`detector_specs`): ``base``'s channels, then the raw torque channels if a
+    detector needs them and ``base`` has them only as template deviations. ``index[name]``
+    selects a detector's channels (by name) from such windows."""
+
+    def __init__(self, specs: dict, base: WindowSpec):
+        self.base = base
+        missing = [c for s in specs.values() for c in s.channels if c not in base.channels]
+        self.extra = base.with_inputs("torque").raw_layout() if missing else None
+        names = base.channels + (() if self.extra is None else self.extra.channels)
+        if any(c not in names for c in missing):
+            raise ParameterError(f"no benchmark layout holds the channels {missing}")
+        self.specs = dict(specs)
+        self.index = {n: np.array([names.index(c) for c in s.channels])
+                      for n, s in specs.items()}
+
+    def windows(self, rec: dict, template=None):
+        """:func:`windows_of` in the combined layout (the template is ``base``'s)."""
+        X, y, t_end = windows_of(rec, self.base, template=template)
+        if self.extra is not None:
+            X = np.concatenate([X, windows_of(rec, self.extra)[0]], axis=2)
+        return X, y, t_end
+
+    def short(self, short_window_s: float):
+        """The same layouts with ``short_window_s`` windows, and their n_sub
+        (:func:`max_over_short`)."""
+        from dataclasses import replace
+        base, n_sub = _short_spec(self.base, short_window_s)
+        return _Layout({n: replace(s, window_s=base.window_s) for n, s in self.specs.items()},
+                       base), n_sub
+
+
 def source_is_sim(rec: dict) -> bool:
     return str(rec.get("source", "")).startswith("exohil.sim")
-
-
-def _channel_index(spec_both: WindowSpec, inputs: str) -> np.ndarray:
-    names = spec_both.channels
-    want = spec_both.with_inputs(inputs).channels
-    return np.array([names.index(c) for c in want])
 
 
 def auc(scores, labels) -> float:
@@ -497,27 +582,30 @@ def _per_wearer_z(s, wid, normal: dict) -> np.ndarray:
     return out
 
 
-def _fusion_variants(err, cal_err, y, wid, spec_both: WindowSpec, short=None) -> dict:
+def _fusion_variants(err, cal_err, y, wid, specs: dict, short=None) -> dict:
     """AUCs of the calibrated-fusion (and multi-scale) variants on pooled windows.
 
-    ``err``: {inputs: (n, C_inputs) channel errors of the pooled test windows}; ``cal_err``:
-    {inputs: {wearer: (m, C_inputs) channel errors of its calibration windows}}; ``y``,
-    ``wid`` (n,) labels and wearer of each window; ``short``: None, or ({inputs: (n,)
-    :func:`max_over_short` scores}, {inputs: {wearer: (m,) the same of its calibration
-    walk}}). Returns {variant: {input: AUC}}.
+    ``err``: {detector: (n, C) channel errors of the pooled test windows}; ``cal_err``:
+    {detector: {wearer: (m, C) channel errors of its calibration windows}}; ``specs``: the
+    detectors' layouts (:func:`detector_specs`); ``y``, ``wid`` (n,) labels and wearer of
+    each window; ``short``: None, or ({detector: (n,) :func:`max_over_short` scores},
+    {detector: {wearer: (m,) the same of its calibration walk}}). Returns {variant:
+    {detector: AUC}}. The modality fusion splits the errors of the detector with both
+    modalities as channels ("both_channels" in the modalities ablation, else "both").
     """
-    tau = np.array([c.startswith(("tau_", "dev_tau_")) for c in spec_both.channels])
+    multi = "both_channels" if "both_channels" in err else "both"
+    tau = np.array([c.startswith(("tau_", "dev_tau_")) for c in specs[multi].channels])
     zs = {inp: _per_wearer_z(e.mean(axis=1), wid,
                              {w: c.mean(axis=1) for w, c in cal_err[inp].items()})
           for inp, e in err.items()}
     out = {"log_z": {inp: auc(z, y) for inp, z in zs.items()}}
-    eb, cb = err["both"], cal_err["both"]
+    eb, cb = err[multi], cal_err[multi]
     part = {name: _per_wearer_z(eb[:, m].mean(axis=1), wid,
                                 {w: c[:, m].mean(axis=1) for w, c in cb.items()})
             for name, m in (("torque", tau), ("encoder", ~tau))}
     for rule in FUSIONS:
         # the "both" VAE's reconstruction error split by modality, each calibrated, fused
-        out[f"modality_fusion_{rule}"] = {"both": auc(fuse_z(
+        out[f"modality_fusion_{rule}"] = {multi: auc(fuse_z(
             [part["torque"], part["encoder"]], rule), y)}
         # two single-input VAEs, each calibrated, fused
         out[f"late_fusion_{rule}"] = {"both": auc(fuse_z([zs["torque"], zs["encoder"]],
@@ -570,7 +658,7 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
                         source: str = "auto", wearers=None, progress=None,
                         mode: str = "normative", torque: str = "spring",
                         template: str = "torque", score_pool_s: float | None = SCORE_POOL_S,
-                        **vae_kw):
+                        ablation: str = "modalities", **vae_kw):
     """Train the conflict detector on normal recordings of a cohort.
 
     Every wearer of ``dataset`` (or the ids in ``wearers``) is simulated in ``mode``
@@ -581,7 +669,11 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
     the model then carries the population template of the cohort's walking, to be replaced
     per wearer with :meth:`VAEDetector.calibrate_wearer_stream`; default "torque", as the
     benchmark). ``score_pool_s``: the detector's score (:class:`VAEDetector`; default the
-    benchmark's, :data:`SCORE_POOL_S`; None = the window MSE, eq. (s)). Returns
+    benchmark's, :data:`SCORE_POOL_S`; None = the window MSE, eq. (s)). ``inputs``: a
+    detector of the benchmark, by its name in :func:`detector_specs` under ``ablation``
+    (default "both" under "modalities": the benchmark's multimodal detector, which with a
+    template has only the torque-deviation channels; "both_channels" the paper's channel
+    layout; ``ablation="channels"`` reads ``inputs`` as :attr:`WindowSpec.inputs`). Returns
     ``(detector, summary)``, summary a JSON-ready dict (source, mode,
     wearers, windows, channels, quantiles, losses, template kind, time).
     """
@@ -597,13 +689,19 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
         idx = [ids.index(w) for w in wearers]
     else:
         idx = list(range(len(ids)))
-    spec = WindowSpec(window_s, stride_s, src.sample_rate_hz, feature_rate_hz, src.joints,
-                      inputs, torque, template)
+    specs = detector_specs(WindowSpec(window_s, stride_s, src.sample_rate_hz, feature_rate_hz,
+                                      src.joints, "both", torque, template), ablation)
+    if inputs not in specs:
+        raise ParameterError(f"inputs must be one of {tuple(specs)} (ablation {ablation!r}, "
+                             f"template {template!r}), got {inputs!r}")
+    spec = specs[inputs]
     det, X = train_from_source(src, idx, spec=spec, seconds=seconds, epochs=epochs, seed=seed,
                                progress=progress, score_pool_s=score_pool_s, **vae_kw)
     summary = {"source": src.name, "mode": mode, "wearers": [ids[k] for k in idx],
                "tasks": list(TASKS),
                "n_windows": int(X.shape[0]), "channels": list(spec.channels),
+               "detector": inputs, "ablation": ablation,
+               "modalities": list(spec.modalities),
                "spec": spec.to_dict(),
                "template": (None if det.template_ is None else det.template_.kind),
                "score_pool_s": det.score_pool_s,
@@ -701,6 +799,8 @@ def check_config(cfg: BenchConfig) -> None:
     if cfg.calibration not in CALIBRATIONS:
         raise ParameterError(f"calibration must be one of {CALIBRATIONS}, "
                              f"got {cfg.calibration!r}")
+    if cfg.ablation not in ABLATIONS:
+        raise ParameterError(f"ablation must be one of {ABLATIONS}, got {cfg.ablation!r}")
     if not (isinstance(cfg.n_train, int) and isinstance(cfg.n_test, int)
             and cfg.n_train >= 1 and cfg.n_test >= 1):
         raise ParameterError(f"n_train and n_test must be integers >= 1, got "
@@ -747,10 +847,13 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
 
     spec_both = WindowSpec(cfg.window_s, cfg.stride_s, source.sample_rate_hz,
                            cfg.feature_rate_hz, source.joints, "both", cfg.torque, cfg.template)
-    spec_short, n_sub = (None, 0) if cfg.short_window_s is None else _short_spec(
-        spec_both, cfg.short_window_s)
+    specs = detector_specs(spec_both, cfg.ablation)
+    lay = _Layout(specs, spec_both)
+    lay_short, n_sub = (None, 0) if cfg.short_window_s is None else lay.short(
+        cfg.short_window_s)
+    spec_short = None if lay_short is None else lay_short.base
 
-    # --- training windows (both layout; single inputs are channel subsets) -------------
+    # --- training windows (one layout holding every detector's channels) ---------------
     # with a phase template, each training recording is windowed with its own template
     t0 = time.perf_counter()
     Xtr, walks, Xtr_short = [], [], []
@@ -758,9 +861,9 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         for task in TASKS:
             rec = source.recording(w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
                                    seed=recording_seed("train", w, task, cfg.seed))
-            Xtr.append(windows_of(rec, spec_both, template="self")[0])
+            Xtr.append(lay.windows(rec, template="self")[0])
             if spec_short is not None:
-                Xtr_short.append(windows_of(rec, spec_short, template="self")[0])
+                Xtr_short.append(lay_short.windows(rec, template="self")[0])
             if task == "walking" and spec_both.template_channels:
                 walks.append(rec)
             adv(1)
@@ -779,9 +882,9 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
                                seed=recording_seed("calibration", w, cfg.seed))
         tpl[w] = rec_template(rec, spec_both)
-        Xcal[w] = windows_of(rec, spec_both, template=tpl[w])[0]
+        Xcal[w] = lay.windows(rec, template=tpl[w])[0]
         if spec_short is not None:                 # (the template has no window length)
-            Xcal_short[w] = windows_of(rec, spec_short, template=tpl[w])[0]
+            Xcal_short[w] = lay_short.windows(rec, template=tpl[w])[0]
         adv(1)
     test = {}        # (scenario, severity) -> (X, y, trace, wearer of each window)
     test_pop = {}    # scenario -> medium windows with the population template instead
@@ -798,13 +901,13 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                                            # no severity in the seed: one wearer meets the
                                            # same conflict kind at every severity
                                            seed=recording_seed("test", w, task, sc, cfg.seed))
-                    X, y, t_end = windows_of(rec, spec_both, template=tpl[w])
+                    X, y, t_end = lay.windows(rec, template=tpl[w])
                     if sev == "medium" and pop_template is not None:
                         test_pop.setdefault(sc, []).append(
-                            windows_of(rec, spec_both, template=pop_template)[0])
+                            lay.windows(rec, template=pop_template)[0])
                     if sev == "medium" and spec_short is not None:
                         test_short.setdefault(sc, []).append(
-                            (w, windows_of(rec, spec_short, template=tpl[w])[0]))
+                            (w, lay_short.windows(rec, template=tpl[w])[0]))
                     Xs.append(X)
                     ys.append(y)
                     ws.append(np.full(len(y), w))
@@ -819,10 +922,11 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     # --- detectors -------------------------------------------------------------------
     dets, train_s = {}, {}
     base = {"pca": {}, "iforest": {}}
-    for inputs in INPUTS:
-        idx = _channel_index(spec_both, inputs)
-        spec = spec_both.with_inputs(inputs)
-        X = Xtr[:, :, idx]
+    ch = lay.index                      # each detector's channels in the combined windows
+    names = tuple(specs)
+    for inputs in names:
+        spec = specs[inputs]
+        X = Xtr[:, :, ch[inputs]]
         t0 = time.perf_counter()
         dets[inputs] = VAEDetector(spec, **_vae_kwargs(cfg)).fit(X)
         dets[inputs].set_template(pop_template)
@@ -835,10 +939,10 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     if spec_short is not None:
         Xtr_short = np.concatenate(Xtr_short)
         t0 = time.perf_counter()
-        for inputs in INPUTS:
+        for inputs in names:
             dets_short[inputs] = VAEDetector(
-                spec_short.with_inputs(inputs), **_vae_kwargs(cfg, short=True)).fit(
-                Xtr_short[:, :, _channel_index(spec_short, inputs)])
+                lay_short.specs[inputs], **_vae_kwargs(cfg, short=True)).fit(
+                Xtr_short[:, :, lay_short.index[inputs]])
         train_s["short_windows"] = time.perf_counter() - t0
         del Xtr_short
 
@@ -848,29 +952,28 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
     auc_pw = {sc: {} for sc in cfg.scenarios}
     # each held-out wearer's median normal score (raw), per detector and input: the
     # per-wearer calibration (VAEDetector.calibrate_wearer divides by the same median)
-    ch = {inputs: _channel_index(spec_both, inputs) for inputs in INPUTS}
 
     def medians(d, inputs):
         return {w: float(np.nanmedian(d.score_samples(Xcal[w][:, :, ch[inputs]])))
                 for w in test_w}
-    med = {inputs: medians(dets[inputs], inputs) for inputs in INPUTS}
-    base_med = {b: {inputs: medians(d[inputs], inputs) for inputs in INPUTS}
+    med = {inputs: medians(dets[inputs], inputs) for inputs in names}
+    base_med = {b: {inputs: medians(d[inputs], inputs) for inputs in names}
                 for b, d in base.items()}
     # the residual-weighted score's own per-wearer medians
-    cw = {inputs: dets[inputs].channel_weights_for("residual") for inputs in INPUTS}
+    cw = {inputs: dets[inputs].channel_weights_for("residual") for inputs in names}
     wmed = {inputs: {w: float(np.nanmedian((dets[inputs].channel_errors(
         Xcal[w][:, :, ch[inputs]]) * cw[inputs]).mean(axis=1))) for w in test_w}
-        for inputs in INPUTS}
+        for inputs in names}
     base_raw = {b: table() for b in base}
     base_cal = {b: table() for b in base}
     calibrated = cfg.calibration == "wearer"
     roc = {}
     cal_err = {inputs: {w: dets[inputs].channel_errors(Xcal[w][:, :, ch[inputs]])
-                        for w in test_w} for inputs in INPUTS}
+                        for w in test_w} for inputs in names}
     fusion, heads = {}, {}
     from sklearn.metrics import roc_curve
     for (sc, sev), (X, y, _, wid) in test.items():
-        for inputs in INPUTS:
+        for inputs in names:
             Xi = X[:, :, ch[inputs]]
             e = dets[inputs].channel_errors(Xi)
             s = dets[inputs].score_samples(Xi)      # = e.mean(1) without score_pool_s
@@ -904,19 +1007,22 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         # non-learned baseline: the window's mean squared torque deviation from the
         # wearer's template (the Fig. 12 stand-in's score on these windows)
         ti = np.array([k for k, c in enumerate(spec_both.channels) if c.startswith("dev_tau")])
+        # under the detector whose modalities it uses (the torque deviation at the encoder
+        # phase: "both" in the modalities ablation, "torque" in the channels one)
+        te = "both" if specs["both"].inputs == "torque" else "torque"
         emed = {w: float(np.nanmedian(np.mean(Xcal[w][:, :, ti] ** 2, axis=(1, 2))))
                 for w in test_w}
         base_raw["template_energy"], base_cal["template_energy"] = table(), table()
         for (sc, sev), (X, y, _, wid) in test.items():
             se = np.mean(X[:, :, ti] ** 2, axis=(1, 2))
-            base_raw["template_energy"][sc][sev]["torque"] = auc(se, y)
-            base_cal["template_energy"][sc][sev]["torque"] = auc(
+            base_raw["template_energy"][sc][sev][te] = auc(se, y)
+            base_cal["template_energy"][sc][sev][te] = auc(
                 se / np.array([emed[w] for w in wid]), y)
     # non-learned, per wearer by construction: feature z-scores against the calibration walk
     base_raw["feature_z"], base_cal["feature_z"] = table(), table()
     vae_fz = {sc: {} for sc in cfg.scenarios}    # variant: max(VAE score, feature_z)
     for (sc, sev), (X, y, _, wid) in test.items():
-        for inputs in INPUTS:
+        for inputs in names:
             sz = feature_z_scores(X[:, :, ch[inputs]], wid,
                                   {w: Xcal[w][:, :, ch[inputs]] for w in test_w})
             base_raw["feature_z"][sc][sev][inputs] = base_cal["feature_z"][sc][sev][inputs] = \
@@ -928,20 +1034,20 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         short = None
         if spec_short is not None:
             short = ({inputs: np.concatenate([max_over_short(dets_short[inputs].score_samples(
-                Xs[:, :, _channel_index(spec_short, inputs)]), n_sub)
-                for _, Xs in test_short[sc]]) for inputs in INPUTS},
+                Xs[:, :, lay_short.index[inputs]]), n_sub)
+                for _, Xs in test_short[sc]]) for inputs in names},
                 {inputs: {w: max_over_short(dets_short[inputs].score_samples(
-                    Xcal_short[w][:, :, _channel_index(spec_short, inputs)]), n_sub)
-                    for w in test_w} for inputs in INPUTS})
+                    Xcal_short[w][:, :, lay_short.index[inputs]]), n_sub)
+                    for w in test_w} for inputs in names})
         _, y, _, wid = test[sc, "medium"]
-        short_fused[sc] = _fusion_variants(fusion[sc], cal_err, y, wid, spec_both, short)
+        short_fused[sc] = _fusion_variants(fusion[sc], cal_err, y, wid, specs, short)
     auc_pop = None
     if test_pop:
         # what a saved model gives out of the box (no calibrate_wearer_stream): the training
         # wearers' pooled template and the raw score
         auc_pop = {sc: {inputs: auc(dets[inputs].score_samples(
             np.concatenate(test_pop[sc])[:, :, ch[inputs]]), test[sc, "medium"][1])
-            for inputs in INPUTS} for sc in test_pop}
+            for inputs in names} for sc in test_pop}
     auc_sev = auc_cal if calibrated else auc_raw
     base_auc = base_cal if calibrated else base_raw
     # wearer-level (cluster) bootstrap of the headline: the interval of each detector's
@@ -952,12 +1058,12 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         auc_ci[sc] = {inp: wearer_bootstrap_auc(h, y, wid, n_boot=cfg.n_boot)["ci95"]
                       for inp, (h, _, _) in hd.items()}
         auc_diff[sc] = {}
-        for inp in ("torque", "encoder"):
+        for inp in names[1:]:
             r = wearer_bootstrap_auc(hb, y, wid, n_boot=cfg.n_boot, reference=hd[inp][0])
             auc_diff[sc][f"both_minus_{inp}"] = {k: r[k] for k in (
                 "difference", "difference_ci95", "p_not_above")}
 
-    timings = _timing(dets["both"], Xtr[:1], cfg.timing_reps)
+    timings = _timing(dets["both"], Xtr[:1][:, :, ch["both"]], cfg.timing_reps)
     if model_out is not None:
         dets["both"].save(model_out)         # uncalibrated: calibrate_wearer per new wearer
     timings.update({"train_vae_s": train_s, "simulate_train_s": t_sim_train,
@@ -965,7 +1071,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
 
     figures = []
     if out_dir is not None:
-        figures = _figures(Path(out_dir), roc, test, dets, spec_both, cfg,
+        figures = _figures(Path(out_dir), roc, test, dets, names, cfg,
                            med["both"] if calibrated else None, tpl)
     timings["total_s"] = time.perf_counter() - t_start
 
@@ -982,7 +1088,8 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         "protocol": {"train_mode": cfg.train_mode if is_sim else None,
                      "mode": cfg.mode if is_sim else None, "torque": cfg.torque,
                      "calibration": cfg.calibration, "template": cfg.template,
-                     "score_pool_s": cfg.score_pool_s},
+                     "score_pool_s": cfg.score_pool_s, "ablation": cfg.ablation},
+        "detectors": _describe(specs),
         "auc": medium(auc_sev),
         "auc_ci95": auc_ci,
         "auc_difference": auc_diff,
@@ -1071,8 +1178,13 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
     vae_kw = dict(cfg.extra.get("vae", {}))
     spec_both = WindowSpec(cfg.window_s, cfg.stride_s, source.sample_rate_hz,
                            cfg.feature_rate_hz, source.joints, "both", cfg.torque, cfg.template)
-    spec_short, n_sub = (None, 0) if cfg.short_window_s is None else _short_spec(
-        spec_both, cfg.short_window_s)
+    specs = detector_specs(spec_both, cfg.ablation)
+    names = tuple(specs)
+    lay = _Layout(specs, spec_both)
+    ch = lay.index
+    lay_short, n_sub = (None, 0) if cfg.short_window_s is None else lay.short(
+        cfg.short_window_s)
+    spec_short = None if lay_short is None else lay_short.base
     train_w = list(range(cfg.n_train))
     Xtr, Xte, Xcal, kinds = {}, {}, {}, {}
     Str, Ste, Scal = {}, {}, {}                    # the same in the short layout (variant)
@@ -1082,24 +1194,24 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         recs = [source.recording(w, task, seconds=cfg.seconds_train, mode=cfg.train_mode,
                                  seed=recording_seed("train", w, task, cfg.seed))
                 for task in TASKS]
-        Xtr[w] = [windows_of(r, spec_both, template="self")[0] for r in recs]
+        Xtr[w] = [lay.windows(r, template="self")[0] for r in recs]
         if spec_short is not None:
-            Str[w] = [windows_of(r, spec_short, template="self")[0] for r in recs]
+            Str[w] = [lay_short.windows(r, template="self")[0] for r in recs]
         del recs
         adv(1)
         rec = source.recording(w, "walking", seconds=cfg.seconds_test, mode=cfg.mode,
                                seed=recording_seed("calibration", w, cfg.seed))
         tpl = rec_template(rec, spec_both)
-        Xcal[w] = windows_of(rec, spec_both, template=tpl)[0]
+        Xcal[w] = lay.windows(rec, template=tpl)[0]
         if spec_short is not None:
-            Scal[w] = windows_of(rec, spec_short, template=tpl)[0]
+            Scal[w] = lay_short.windows(rec, template=tpl)[0]
         for sc in cfg.scenarios:
             rec = source.recording(w, "walking", conflict=sc, severity="medium",
                                    seconds=cfg.seconds_test, mode=cfg.mode,
                                    seed=recording_seed("test", w, "walking", sc, cfg.seed))
-            Xte[w, sc] = windows_of(rec, spec_both, template=tpl)[:2]
+            Xte[w, sc] = lay.windows(rec, template=tpl)[:2]
             if spec_short is not None:
-                Ste[w, sc] = windows_of(rec, spec_short, template=tpl)[0]
+                Ste[w, sc] = lay_short.windows(rec, template=tpl)[0]
             kinds[w, sc] = _kind_of(rec)
         adv(1)
     groups = [list(g) for g in np.array_split(np.array(train_w), folds)]
@@ -1109,10 +1221,9 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
     for g in groups:
         fit_w = [w for w in train_w if w not in g]
         X = np.concatenate([x for w in fit_w for x in Xtr[w]])
-        for inputs in INPUTS:
-            idx = _channel_index(spec_both, inputs)
-            det = VAEDetector(spec_both.with_inputs(inputs),
-                              **_vae_kwargs(cfg)).fit(X[:, :, idx])
+        for inputs in names:
+            idx = ch[inputs]
+            det = VAEDetector(specs[inputs], **_vae_kwargs(cfg)).fit(X[:, :, idx])
             for w in g:
                 cal_errs[inputs, int(w)] = det.channel_errors(Xcal[w][:, :, idx])
                 med = float(np.nanmedian(det.score_samples(Xcal[w][:, :, idx])))
@@ -1122,9 +1233,9 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
                     scores[inputs, int(w), sc] = (det.score_samples(Xw[:, :, idx]), y, med)
         if spec_short is not None:
             XS = np.concatenate([x for w in fit_w for x in Str[w]])
-            for inputs in INPUTS:
-                idx = _channel_index(spec_short, inputs)
-                det = VAEDetector(spec_short.with_inputs(inputs),
+            for inputs in names:
+                idx = lay_short.index[inputs]
+                det = VAEDetector(lay_short.specs[inputs],
                                   **_vae_kwargs(cfg, short=True)).fit(XS[:, :, idx])
                 for w in g:
                     short_cal[inputs, int(w)] = max_over_short(
@@ -1138,7 +1249,7 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
     out_raw = {sc: {} for sc in cfg.scenarios}
     per_w = {sc: {} for sc in cfg.scenarios}
     for sc in cfg.scenarios:
-        for inputs in INPUTS:
+        for inputs in names:
             parts = [scores[inputs, w, sc] for w in train_w]
             s = np.concatenate([p[0] for p in parts])
             y = np.concatenate([p[1] for p in parts])
@@ -1150,18 +1261,19 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
     for sc in cfg.scenarios:
         y = np.concatenate([Xte[w, sc][1] for w in train_w])
         wid = np.concatenate([np.full(len(Xte[w, sc][1]), w) for w in train_w])
-        err = {inp: np.concatenate([errs[inp, w, sc] for w in train_w]) for inp in INPUTS}
-        cal = {inp: {w: cal_errs[inp, w] for w in train_w} for inp in INPUTS}
+        err = {inp: np.concatenate([errs[inp, w, sc] for w in train_w]) for inp in names}
+        cal = {inp: {w: cal_errs[inp, w] for w in train_w} for inp in names}
         short = None
         if spec_short is not None:
             short = ({inp: np.concatenate([short_s[inp, w, sc] for w in train_w])
-                      for inp in INPUTS},
-                     {inp: {w: short_cal[inp, w] for w in train_w} for inp in INPUTS})
-        fused[sc] = _fusion_variants(err, cal, y, wid, spec_both, short)
+                      for inp in names},
+                     {inp: {w: short_cal[inp, w] for w in train_w} for inp in names})
+        fused[sc] = _fusion_variants(err, cal, y, wid, specs, short)
     energy = None
     if spec_both.template_channels:
         # the non-learned baseline of run_benchmark: mean squared torque deviation
         ti = np.array([k for k, c in enumerate(spec_both.channels) if c.startswith("dev_tau")])
+        te = "both" if specs["both"].inputs == "torque" else "torque"   # as in run_benchmark
         energy = {}
         for sc in cfg.scenarios:
             ss, yy = [], []
@@ -1170,12 +1282,12 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
                 Xw, y = Xte[w, sc]
                 ss.append(np.mean(Xw[:, :, ti] ** 2, axis=(1, 2)) / med)
                 yy.append(y)
-            energy[sc] = {"torque": auc(np.concatenate(ss), np.concatenate(yy))}
+            energy[sc] = {te: auc(np.concatenate(ss), np.concatenate(yy))}
     feature_z, vae_fz = {sc: {} for sc in cfg.scenarios}, {sc: {} for sc in cfg.scenarios}
     for sc in cfg.scenarios:
         y = np.concatenate([Xte[w, sc][1] for w in train_w])
-        for inp in INPUTS:
-            idx = _channel_index(spec_both, inp)
+        for inp in names:
+            idx = ch[inp]
             fz = np.concatenate([feature_z_scores(
                 Xte[w, sc][0][:, :, idx], np.full(len(Xte[w, sc][1]), w),
                 {w: Xcal[w][:, :, idx]}) for w in train_w])
@@ -1189,10 +1301,9 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         ceiling = {}
         for name, fn in (("gbm", supervised_ceiling), ("cnn", supervised_ceiling_cnn)):
             ceiling[name] = {sc: {inp: fn(
-                {w: (Xte[w, sc][0][:, :, _channel_index(spec_both, inp)], Xte[w, sc][1])
-                 for w in train_w},
-                {w: Xcal[w][:, :, _channel_index(spec_both, inp)] for w in train_w}, gl,
-                seed=cfg.seed) for inp in INPUTS} for sc in cfg.scenarios}
+                {w: (Xte[w, sc][0][:, :, ch[inp]], Xte[w, sc][1]) for w in train_w},
+                {w: Xcal[w][:, :, ch[inp]] for w in train_w}, gl,
+                seed=cfg.seed) for inp in names} for sc in cfg.scenarios}
     is_sim = hasattr(source, "mode")
     return {
         "benchmark": "anomaly_validation",
@@ -1201,7 +1312,9 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
         "protocol": {"train_mode": cfg.train_mode if is_sim else None,
                      "mode": cfg.mode if is_sim else None, "torque": cfg.torque,
                      "calibration": cfg.calibration, "template": cfg.template,
-                     "score_pool_s": cfg.score_pool_s, "folds": folds},
+                     "score_pool_s": cfg.score_pool_s, "folds": folds,
+                     "ablation": cfg.ablation},
+        "detectors": _describe(specs),
         "auc": out_cal if cfg.calibration == "wearer" else out_raw,
         "auc_uncalibrated": out_raw, "auc_wearer_calibrated": out_cal,
         "auc_per_wearer": per_w,
@@ -1232,7 +1345,7 @@ def _kind_of(rec) -> str | None:
     return rec.get("conflict_kind")
 
 
-def _figures(out: Path, roc, test, dets, spec_both, cfg, med=None, tpl=None) -> list[Path]:
+def _figures(out: Path, roc, test, dets, names, cfg, med=None, tpl=None) -> list[Path]:
     """ROC and trace figures; ``med`` ({wearer: median normal score}) calibrates the trace,
     ``tpl`` ({wearer: PhaseTemplate}) gives the trace wearer's template."""
     import matplotlib
@@ -1246,7 +1359,7 @@ def _figures(out: Path, roc, test, dets, spec_both, cfg, med=None, tpl=None) -> 
     scen = [s for s in cfg.scenarios]
     fig, axes = plt.subplots(1, len(scen), figsize=(4.2 * len(scen), 4), squeeze=False)
     for ax, sc in zip(axes[0], scen, strict=True):
-        for inputs, style in zip(INPUTS, ("-", "--", ":"), strict=True):
+        for inputs, style in zip(names, ("-", "--", ":", "-."), strict=True):
             if (sc, inputs) in roc:
                 fpr, tpr = roc[sc, inputs]
                 a = np.trapezoid(tpr, fpr)

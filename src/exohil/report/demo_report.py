@@ -68,19 +68,23 @@ def _anomaly(out, m) -> list[Section]:
         s.missing = miss
         return [s]
     b = m["anomaly"]["benchmark"]
+    # the paper's channel layout is a fourth detector of the ablation by modality
+    keys = ("both", "torque", "encoder") + (
+        ("both_channels",) if any("both_channels" in d for d in b.get("auc", {}).values())
+        else ())
+    heads = {"both": "both", "torque": "torque only", "encoder": "encoder only",
+             "both_channels": "both, paper's channels"}
     rows = []
     for sc, d in b.get("auc", {}).items():
-        rows.append([sc] + [d.get(k) for k in ("both", "torque", "encoder")])
-    s.tables.append(Table(["scenario (medium severity)", "both", "torque only",
-                           "encoder only"], rows,
+        rows.append([sc] + [d.get(k) for k in keys])
+    s.tables.append(Table(["scenario (medium severity)"] + [heads[k] for k in keys], rows,
                           "AUC on held-out wearers (command: exohil benchmark anomaly --json)"))
     if "auc_by_severity" in b:
         rows = []
         for sc, levels in b["auc_by_severity"].items():
             for lv, d in levels.items():
-                rows.append([f"{sc} / {lv}"] + [d.get(k) for k in ("both", "torque",
-                                                                   "encoder")])
-        s.tables.append(Table(["scenario / severity", "both", "torque", "encoder"], rows))
+                rows.append([f"{sc} / {lv}"] + [d.get(k) for k in keys])
+        s.tables.append(Table(["scenario / severity"] + list(keys), rows))
     if "baselines" in b:
         def both(v, sc):
             d = v.get(sc) if isinstance(v, dict) else None
@@ -96,7 +100,11 @@ def _anomaly(out, m) -> list[Section]:
     s.paragraphs.append(
         f"The paper reports (Fig. 9, {PAPER}) that the detector using both torque and encoder "
         f"inputs has a higher AUC than either single input in asynchronisation and "
-        f"imbalance; its AUC values appear only in the figure legend.")
+        f"imbalance; its AUC values appear only in the figure legend. Here each detector uses "
+        f"exactly the modalities its name says: 'both' reads the torque against the wearer's "
+        f"per-phase template at the encoder-driven phase, 'torque only' has the raw torque "
+        f"and no phase, and the paper's channel layout (torque, angle and phase channels) is "
+        f"the last column (docs/anomaly.md).")
     for f in b.get("figures", []):
         s.figures += _fig(out, f, f"{Path(f).stem.replace('_', ' ')}.")
     return [s]
