@@ -78,7 +78,7 @@ JSON (:func:`run_benchmark`)::
      "auc_difference": {SCENARIO: {"both_minus_torque" | "both_minus_encoder" |
                                    "both_minus_both_channels":
                                    {"difference", "difference_ci95", "p_not_above"}}},
-     "auc_by_severity": {SCENARIO: {LEVEL: {"both", "torque", "encoder"}}},
+     "auc_by_severity": {SCENARIO: {LEVEL: {DETECTOR: x}}},
      "baselines": {"pca": {SCENARIO: {...}}, "iforest": {SCENARIO: {...}}},
      "timings": {...}, "machine": {...}, "cases": [...], "config": {...}, "figures": [...]}
 
@@ -230,8 +230,8 @@ def windows_of(rec: dict, spec: WindowSpec, template=None):
 
 
 def detector_specs(spec_both: WindowSpec, ablation: str = "modalities") -> dict:
-    """The benchmark's VAE detectors by name, each with its layout (docs/anomaly.md, "Which
-    modalities each detector uses").
+    """The benchmark's VAE detectors by name, each with its layout (docs/anomaly.md,
+    "Seventh round: the ablation by modality").
 
     ``spec_both``: the paper's channel layout (torque, angle and phase channels; the torque
     channels as template deviations when it has a template). ``ablation="channels"`` (the
@@ -604,7 +604,7 @@ def _fusion_variants(err, cal_err, y, wid, specs: dict, short=None) -> dict:
                                 {w: c[:, m].mean(axis=1) for w, c in cb.items()})
             for name, m in (("torque", tau), ("encoder", ~tau))}
     for rule in FUSIONS:
-        # the "both" VAE's reconstruction error split by modality, each calibrated, fused
+        # the channel-layout VAE's reconstruction error split by modality, calibrated, fused
         out[f"modality_fusion_{rule}"] = {multi: auc(fuse_z(
             [part["torque"], part["encoder"]], rule), y)}
         # two single-input VAEs, each calibrated, fused
@@ -1058,7 +1058,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         auc_ci[sc] = {inp: wearer_bootstrap_auc(h, y, wid, n_boot=cfg.n_boot)["ci95"]
                       for inp, (h, _, _) in hd.items()}
         auc_diff[sc] = {}
-        for inp in names[1:]:
+        for inp in (n for n in names if n != "both"):
             r = wearer_bootstrap_auc(hb, y, wid, n_boot=cfg.n_boot, reference=hd[inp][0])
             auc_diff[sc][f"both_minus_{inp}"] = {k: r[k] for k in (
                 "difference", "difference_ci95", "p_not_above")}
