@@ -260,6 +260,13 @@ def detector_specs(spec_both: WindowSpec, ablation: str = "modalities") -> dict:
     return out
 
 
+def _template_energy_key(specs: dict) -> str:
+    """The detector the template-energy baseline is reported under: the one whose channels
+    it uses, the torque deviations at the encoder phase ("both" in the modalities ablation,
+    "torque" in the channels one)."""
+    return "both" if specs["both"].inputs == "torque" else "torque"
+
+
 def _describe(specs: dict) -> dict:
     """{detector: {"inputs", "template", "modalities", "channels"}} for the JSON."""
     return {n: {"inputs": s.inputs, "template": s.template, "modalities": list(s.modalities),
@@ -1007,9 +1014,7 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
         # non-learned baseline: the window's mean squared torque deviation from the
         # wearer's template (the Fig. 12 stand-in's score on these windows)
         ti = np.array([k for k, c in enumerate(spec_both.channels) if c.startswith("dev_tau")])
-        # under the detector whose modalities it uses (the torque deviation at the encoder
-        # phase: "both" in the modalities ablation, "torque" in the channels one)
-        te = "both" if specs["both"].inputs == "torque" else "torque"
+        te = _template_energy_key(specs)
         emed = {w: float(np.nanmedian(np.mean(Xcal[w][:, :, ti] ** 2, axis=(1, 2))))
                 for w in test_w}
         base_raw["template_energy"], base_cal["template_energy"] = table(), table()
@@ -1273,7 +1278,7 @@ def _validate(cfg: BenchConfig, folds: int, progress, dataset) -> dict:
     if spec_both.template_channels:
         # the non-learned baseline of run_benchmark: mean squared torque deviation
         ti = np.array([k for k, c in enumerate(spec_both.channels) if c.startswith("dev_tau")])
-        te = "both" if specs["both"].inputs == "torque" else "torque"   # as in run_benchmark
+        te = _template_energy_key(specs)
         energy = {}
         for sc in cfg.scenarios:
             ss, yy = [], []
