@@ -2,10 +2,10 @@
 
 Cases (each measured in this run):
 
-- ``exohil_warm``: :class:`exohil.learning.HILBayesOpt` ``ask()`` after a ``tell``, the GP
+- ``exohil_warm``: :class:`exohil.learning.bayesopt.HILBayesOpt` ``ask()`` after a ``tell``, the GP
   warm-started from the previous fit (what every proposal of a session but the first costs);
 - ``exohil_cold``: the same from a fresh optimiser (first proposal after a resume);
-- baseline ``bayes_opt``: the authors' protocol (:class:`exohil.learning.optimizers.
+- baseline ``bayes_opt``: the authors' protocol (:class:`exohil.learning.bayesopt._optimizers.
   AuthorsBayesOpt`: ``bayes_opt`` Matern 2.5 GP, UCB, 10 000 random points and L-BFGS-B from
   ``--baseline-starts`` starts, package default 10) on the same 200 observations.
 
@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from exohil.runtime.machine import machine_info
+from exohil.machine import machine_info
 
 
 def _problem(dim: int, n_obs: int, seed: int = 0):
@@ -39,7 +39,7 @@ def _problem(dim: int, n_obs: int, seed: int = 0):
 
 
 def _fill(opt, f, rng, n_obs):
-    from exohil.learning._bo_base import Observation
+    from exohil.learning.bayesopt._base import Observation
     for _ in range(n_obs):
         x = opt._uniform_in_box(rng)
         opt._record(Observation(x, f(x), "ok"))
@@ -57,9 +57,9 @@ def main(argv=None) -> dict:
 
     import torch
     torch.set_num_threads(1)
-    from exohil.learning._bo_bench import _limit_blas_threads
+    from exohil.studies.hil.benchmark import _limit_blas_threads
     from exohil.learning.bayesopt import HILBayesOpt
-    from exohil.learning.optimizers import AuthorsBayesOpt
+    from exohil.learning.bayesopt._optimizers import AuthorsBayesOpt
 
     _limit_blas_threads()  # one BLAS / OpenMP thread for scikit-learn's GP too (bayes_opt)
 

@@ -27,7 +27,7 @@ import numpy as np
 from exohil.data import JOINTS
 from exohil.dynamics import LegParams, PlanarLegModel
 from exohil.dynamics.urdf import PinocchioModel, urdf_from_params
-from exohil.runtime.machine import machine_info
+from exohil.machine import machine_info
 
 
 class NaiveLegs:

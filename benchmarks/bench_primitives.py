@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from exohil.primitives import AdaptiveOscillator, RhythmicDMP
-from exohil.runtime.machine import machine_info
+from exohil.machine import machine_info
 
 TWO_PI = 2.0 * math.pi
 DT = 1e-3

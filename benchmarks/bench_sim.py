@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from exohil.runtime.machine import machine_info
+from exohil.machine import machine_info
 
 
 def _models(n_joints: int):
@@ -43,7 +43,8 @@ def _reference(t, n):
 
 
 def run_exohil(n_joints: int, closed_loop: bool, seconds: float) -> float:
-    from exohil.sim import JointPD, Plant, SensorModel
+    from exohil.control import JointPD
+    from exohil.sim import Plant, SensorModel
     dyn, sea, joints = _models(n_joints)
     plant = Plant(dyn, sea, joints, sensors=SensorModel())
     frame = plant.reset(seed=0, q0=np.full(len(joints), 0.3))

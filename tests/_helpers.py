@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from exohil.control._testbed import gait_cycle
-from exohil.runtime.interfaces import SensorFrame
+from exohil.studies.control.testbed import gait_cycle
+from exohil.interfaces import SensorFrame
 
 
 def push_stream(scorer, tau, q, ph):
@@ -46,7 +46,7 @@ class WalkingFrames:
 
 def exo_inverse_dynamics(dyn):
     """``f(q, qd, qdd, out) = M qdd + C qd + g`` of ``dyn`` (the exo-link inverse dynamics a
-    :class:`~exohil.sim.baseline_control.TransparentController` takes)."""
+    :class:`~exohil.control._baseline.TransparentController` takes)."""
     n = dyn.n
     M, C, g = np.zeros((n, n)), np.zeros((n, n)), np.zeros(n)
 
@@ -67,9 +67,9 @@ def run_transparent_laws(base_kw=None, params_kw=None, n_ticks: int = 1500):
     Returns the two command series (n_ticks - 301, n) after the 0.2 s start-up ramp and the
     SEA's torque limit (N*m)."""
     from exohil.control import ControllerParams, build_controller
-    from exohil.control._testbed import TwoLinkLeg
+    from exohil.studies.control.testbed import TwoLinkLeg
     from exohil.dynamics import SEAParams
-    from exohil.sim.baseline_control import TransparentController
+    from exohil.control._baseline import TransparentController
     dyn = TwoLinkLeg(legs=2)
     n = dyn.n
     sea = SEAParams()

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from exohil.errors import FormatError, ModelMismatchError, ParameterError
-from exohil.learning._anomaly_vae import (
+from exohil.learning.anomaly._vae import (
     NumpyVAE,
     VAENet,
     export_weights,
@@ -360,7 +360,7 @@ def test_channel_weighting_is_a_weighted_mean_of_channel_errors(trained, tmp_pat
 def test_pooled_score_is_the_largest_run_mean_of_the_squared_errors(trained):
     """score_pool_s: the streaming (one window) and batch paths of NumpyVAE against a direct
     loop over the runs of k rows of the squared errors; k = the whole window is eq. (s)."""
-    from exohil.learning._anomaly_vae import NumpyVAE
+    from exohil.learning.anomaly._vae import NumpyVAE
     X = windows(SPEC, seed=31, seconds=10, amp=0.7)
     Xn = trained._normalise(X)
     P, C = SPEC.n_points, SPEC.n_channels

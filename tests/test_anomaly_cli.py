@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from exohil.cli import app
 from exohil.data.cohort import generate_cohort
 from exohil.errors import ParameterError
-from exohil.learning import anomaly_bench
+from exohil.studies.anomaly import benchmark as anomaly_bench
 from exohil.learning.anomaly import WindowSpec, load_detector
 
 torch.set_num_threads(1)

@@ -15,9 +15,9 @@ from typer.testing import CliRunner
 
 from exohil.cli import app
 from exohil.errors import ParameterError
-from exohil.learning import anomaly_bench
+from exohil.studies.anomaly import benchmark as anomaly_bench
 from exohil.learning.anomaly import WindowSpec, make_windows
-from exohil.learning.anomaly_bench import fuse_z, log_z, max_over_short
+from exohil.studies.anomaly.benchmark import fuse_z, log_z, max_over_short
 
 torch.set_num_threads(1)
 
@@ -166,7 +166,7 @@ def test_vae_keywords_of_a_config_can_override_seed_and_epochs():
     """``extra={"vae": {...}}`` reaches the VAE and may set its seed (it was passed twice)."""
     from dataclasses import replace
 
-    from exohil.learning.anomaly_bench import QUICK, _vae_kwargs
+    from exohil.studies.anomaly.benchmark import QUICK, _vae_kwargs
     pool = {"score_pool_s": QUICK.score_pool_s}
     assert _vae_kwargs(QUICK) == {"epochs": QUICK.epochs, "seed": QUICK.seed, **pool}
     kw = _vae_kwargs(replace(QUICK, extra={"vae": {"seed": 7, "beta": 0.01}}))
@@ -179,7 +179,7 @@ def test_window_summary_features_closed_forms():
     """A 3 Hz sine of amplitude 2 on a 1 s window at 50 Hz: mean 0, SD = RMS = 2 / sqrt(2),
     max |x| = 2, mean |diff| = the closed form, and all the spectral power in the 2-3 Hz
     band (bins 2-3 of the 5 bands 1 / 2-3 / 4-7 / 8-13 / 14+)."""
-    from exohil.learning.anomaly_bench import window_summary_features
+    from exohil.studies.anomaly.benchmark import window_summary_features
     t = np.arange(50) / 50.0
     x = 2.0 * np.sin(2 * np.pi * 3.0 * t + 0.3)
     f = window_summary_features(np.stack([x, 0.5 + 0 * x], axis=1)[None])  # (1, T, 2 ch)
@@ -196,7 +196,7 @@ def test_supervised_ceiling_learns_a_feature_and_never_sees_the_scored_labels():
     """A conflict that raises one channel's variance is found (AUC ~1); with labels that are
     pure noise the fold-out AUC stays near 0.5, which it would not if a fold's own labels
     reached its classifier (the boosting would memorise them)."""
-    from exohil.learning.anomaly_bench import supervised_ceiling
+    from exohil.studies.anomaly.benchmark import supervised_ceiling
     rng = np.random.default_rng(0)
     W = range(6)
     cal = {w: rng.normal(size=(60, 50, 2)) for w in W}
@@ -211,7 +211,7 @@ def test_supervised_ceiling_learns_a_feature_and_never_sees_the_scored_labels():
     groups = [[0, 1], [2, 3], [4, 5]]
     assert supervised_ceiling(test, cal, groups) > 0.97
     assert abs(supervised_ceiling(noise, cal, groups) - 0.5) < 0.07
-    from exohil.learning.anomaly_bench import supervised_ceiling_cnn  # the same for the CNN
+    from exohil.studies.anomaly.benchmark import supervised_ceiling_cnn  # the same for the CNN
     assert supervised_ceiling_cnn(test, cal, groups, epochs=10) > 0.9
     assert abs(supervised_ceiling_cnn(noise, cal, groups, epochs=10) - 0.5) < 0.07
 
@@ -227,7 +227,7 @@ def test_feature_z_scores_invariants():
     (a heavier wearer, a differently scaled sensor) leaves the scores unchanged (every
     summary feature scales by the gain or its square, its z-score not at all); a window
     with a NaN scores NaN; a window unlike the walk scores high."""
-    from exohil.learning.anomaly_bench import feature_z_scores
+    from exohil.studies.anomaly.benchmark import feature_z_scores
     rng = np.random.default_rng(1)
     cal = {0: rng.normal(size=(50, 50, 2)), 1: 3.0 + rng.normal(size=(60, 50, 2))}
     X = np.concatenate([rng.normal(size=(5, 50, 2)), 3.0 + rng.normal(size=(5, 50, 2))])

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from exohil.cli import app
 from exohil.errors import ModelMismatchError, ParameterError
-from exohil.learning import anomaly_bench
+from exohil.studies.anomaly import benchmark as anomaly_bench
 from exohil.learning.anomaly import (
     VAEDetector,
     WindowSpec,
@@ -204,7 +204,7 @@ def test_sim_source_modes_log_what_the_robot_measures():
     """The simulator source in normative mode carries the observer torque; transparent none."""
     pytest.importorskip("exohil.sim.session")
     from exohil.data.cohort import generate_cohort
-    from exohil.learning._anomaly_source import make_source
+    from exohil.studies.anomaly.source import make_source
     src = make_source("sim", n_wearers=1, seed=0, dataset=generate_cohort(1, 0,
                                                                           tasks=("walking",)),
                       warmup_s=0.5, mode="normative")

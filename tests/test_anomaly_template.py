@@ -296,7 +296,7 @@ def test_modalities_of_a_layout():
 
 
 def test_detector_specs_of_both_ablations():
-    from exohil.learning.anomaly_bench import detector_specs
+    from exohil.studies.anomaly.benchmark import detector_specs
     mod = detector_specs(SPEC)
     assert set(mod) == {"both", "torque", "encoder", "both_channels"}
     assert mod["both"].channels == ("dev_tau_spring_knee_l", "dev_tau_spring_knee_r")
@@ -314,7 +314,7 @@ def test_detector_specs_of_both_ablations():
 def test_benchmark_layout_holds_every_detectors_channels():
     """The combined windows: the template layout's channels, then the raw torque, each
     column equal to the windows of that detector's own layout."""
-    from exohil.learning.anomaly_bench import _Layout, detector_specs, windows_of
+    from exohil.studies.anomaly.benchmark import _Layout, detector_specs, windows_of
     tau, q, ph = stream(3000, seed=2)
     rec = {"tau_spring": tau, "q": q, "phase": np.mod(ph, 2 * np.pi),
            "label": np.zeros(len(ph), bool), "time_s": np.arange(len(ph)) / 100.0}

@@ -13,9 +13,9 @@ import pytest
 import torch
 
 from exohil.errors import ParameterError, StateFileError
-from exohil.learning.bayesopt import HILBayesOpt, _make_lcb
-from exohil.learning.hil_cost import authors_cost, hil_cost, hil_cost_terms
-from exohil.learning.optimizers import OPTIMIZERS, make_optimizer
+from exohil.learning.bayesopt._hilbo import HILBayesOpt, _make_lcb
+from exohil.learning.bayesopt._cost import authors_cost, hil_cost, hil_cost_terms
+from exohil.learning.bayesopt._optimizers import OPTIMIZERS, make_optimizer
 
 torch.set_num_threads(1)
 

@@ -27,9 +27,9 @@ from exohil.control import (
     sea_spec,
     weight,
 )
-from exohil.control._testbed import TwoLinkLeg, gait_cycle
+from exohil.studies.control.testbed import TwoLinkLeg, gait_cycle
 from exohil.errors import DataError, ParameterError
-from exohil.runtime.interfaces import SensorFrame
+from exohil.interfaces import SensorFrame
 
 
 # ---------------------------------------------------------------- weighting function
@@ -294,7 +294,7 @@ def test_cli_boundary_layer_json_matches_closed_form():
 
 
 def test_impedance_figure_written(tmp_path):
-    from exohil.control._figure import plot_impedance_figure
+    from exohil.report.figures_impedance import plot_impedance_figure
     t = np.arange(0, 2, 0.01)
     log = {"t": t, "score_cal": 100 + 50 * (t > 1), "w": 2 - (t > 1),
            "z": np.zeros((t.size, 2)), "hold": (1.0, 1.5)}

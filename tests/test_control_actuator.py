@@ -107,7 +107,7 @@ def _hf_rms(log, f_lo=25.0):
 
 
 def test_gear70_oscillates_with_the_preset_and_not_with_derived_gains(cohort):
-    from exohil.sim import simulate
+    from exohil.studies.session import simulate
     sea = actuator_class("gear70")
     runs = {}
     for name, p in (("preset", ControllerParams.simulator(motor_damping=0.1)),
@@ -154,7 +154,7 @@ def test_cli_control_sweep_actuator(cohort, tmp_path):
 
 
 def test_diagnose_actuator_flags(capsys, monkeypatch):
-    from exohil.control import diagnose
+    from exohil.studies.control import diagnose
     seen = {}
 
     def fake(dataset=None, wearer=0, **kw):
@@ -170,7 +170,7 @@ def test_diagnose_actuator_flags(capsys, monkeypatch):
     assert diagnose.main(["--B", "0.02", "--json"]) == 0     # --B alone: the preset (as before)
     assert seen["params"] == ControllerParams.simulator(motor_damping=0.1)
     assert seen["sea"].B == 0.02
-    import exohil.control._simstudy as ss  # --hold-w runs the same actuator
+    import exohil.studies.control.simulated as ss  # --hold-w runs the same actuator
     held = {}
 
     def fake_hold(dataset, w, **kw):

@@ -1,4 +1,4 @@
-"""exohil.control.diagnose (the residual's decomposition on the simulator) and the
+"""exohil.studies.control.diagnose (the residual's decomposition on the simulator) and the
 high-passed form of eq. uf (ControllerParams.uf_highpass_rad_s)."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from exohil.control import ConstantReference, ControllerParams, build_controller
-from exohil.control.diagnose import band_rms, format_diagnosis, main, residual_diagnosis
+from exohil.studies.control.diagnose import band_rms, format_diagnosis, main, residual_diagnosis
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import SensorFrame
+from exohil.interfaces import SensorFrame
 
 torch.set_num_threads(1)
 
@@ -63,7 +63,7 @@ def test_band_rms_parseval():
 
 
 def test_module_entry_point_json(capsys, monkeypatch, cohort):
-    import exohil.control._simstudy as ss
+    import exohil.studies.control.simulated as ss
     monkeypatch.setattr(ss, "default_cohort", lambda: cohort)
     assert main(["--seconds", "4", "--heel-strike-delay", "0", "--json"]) == 0
     import json
@@ -75,7 +75,7 @@ def test_module_entry_point_json(capsys, monkeypatch, cohort):
 def _commands(params, n_ticks=600):
     """Commands of a 2-joint controller (testbed leg) on a synthetic frame sequence with a
     moving knee and a ramping spring deflection."""
-    from exohil.control._testbed import TwoLinkLeg
+    from exohil.studies.control.testbed import TwoLinkLeg
     q0 = np.array([0.2, 0.4])
     ctl = build_controller("normative", TwoLinkLeg(), None, params=params,
                            reference=ConstantReference(q0))
@@ -130,7 +130,7 @@ class _FakeCtl:
 def test_template_score_is_a_normalised_deviation():
     """Learned on a per-phase pattern plus noise of std sigma: frozen, normal data scores
     ~ the number of joints (chi-square mean), an offset d on both knees adds 2 d^2/sigma^2."""
-    from exohil.control._simstudy import TemplateScore
+    from exohil.studies.control.simulated import TemplateScore
     rng = np.random.default_rng(1)
     sc = TemplateScore([1, 3], n_bins=20, window=400, warmup_s=0.0)
     ctl = _FakeCtl()
@@ -161,7 +161,7 @@ def test_template_score_is_a_normalised_deviation():
 def test_scale_k_g_with_w_closed_form():
     """On the same open-loop frames the estimators and z do not depend on the command, so
     after the start-up ramp the commands differ by exactly k_g (1 - w/w_nom) sat(z/phi_z)."""
-    from exohil.control._testbed import TwoLinkLeg
+    from exohil.studies.control.testbed import TwoLinkLeg
     base = ControllerParams(K_v=8.0, k_g=2.0, phi_z=0.2, w_tau_s=0.0,
                             safety=dataclasses.replace(ControllerParams().safety,
                                                        torque_limit=1e6))
@@ -199,7 +199,7 @@ def test_scale_k_g_with_w_closed_form():
 
 
 def test_bad_inputs_raise_parameter_errors():
-    from exohil.control._simstudy import TemplateScore, sim_hold_at_weight
+    from exohil.studies.control.simulated import TemplateScore, sim_hold_at_weight
     with pytest.raises(ParameterError):
         residual_diagnosis(seconds=3.0, skip_s=2.0)
     with pytest.raises(ParameterError):
@@ -217,7 +217,7 @@ def test_causal_fir_features_are_causal_and_exact_on_a_quadratic():
     up to k - 1): a target made of those readings is fitted exactly, one that needs the
     reading of tick k itself is not; and the velocity of a quadratic, the closed form
     2 c t + b at the tick, is reproduced to rounding from its past samples."""
-    from exohil.control.diagnose import causal_fir_features
+    from exohil.studies.control.diagnose import causal_fir_features
     rng = np.random.default_rng(3)
     x = rng.standard_normal(600)
     X = causal_fir_features(x, taps=4)
@@ -242,7 +242,7 @@ def test_velocity_floor_matches_the_diagnosis_alignment():
     """The controller's own velocity error in velocity_floor equals residual_diagnosis's
     (the same run, the same alignment: two code paths); the FIR fitted on another wearer
     scores the evaluated one; the evaluated wearer cannot be a training wearer."""
-    from exohil.control.diagnose import FIR_FEATURES, velocity_floor
+    from exohil.studies.control.diagnose import FIR_FEATURES, velocity_floor
     from exohil.data.cohort import generate_cohort
     ds = generate_cohort(2, 5, trials_per_task=2, cycles_per_trial=5)
     f = velocity_floor(ds, 0, (1,), taps=20, seconds=4.5)
@@ -266,7 +266,7 @@ def test_encoder_lines_variant(capsys, monkeypatch, cohort):
     the option excludes the other sensor variants."""
     import json
 
-    import exohil.control._simstudy as ss
+    import exohil.studies.control.simulated as ss
     monkeypatch.setattr(ss, "default_cohort", lambda: cohort)
 
     def run(*extra):

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from exohil.control import ControllerParams, CycleReference, SafetyParams, build_controller
-from exohil.control._testbed import TwoLinkLeg, gait_cycle
-from exohil.runtime.interfaces import SensorFrame
+from exohil.studies.control.testbed import TwoLinkLeg, gait_cycle
+from exohil.interfaces import SensorFrame
 
 DATA = Path(__file__).resolve().parent / "data" / "control_step_reference.npz"
 N_TICKS = 600

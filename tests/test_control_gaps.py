@@ -8,7 +8,7 @@ import numpy as np
 from _helpers import WalkingFrames
 
 from exohil.control import ControllerParams, SafetyParams, build_controller
-from exohil.control._testbed import TwoLinkLeg
+from exohil.studies.control.testbed import TwoLinkLeg
 from exohil.dynamics import SEAParams
 
 

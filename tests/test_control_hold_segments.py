@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from exohil.control import closed_loop_metrics
-from exohil.control._simstudy import _hold_segments
+from exohil.studies.control.simulated import _hold_segments
 
 
 def _log(seed=0, T=4000, n=4, dt=1e-3):

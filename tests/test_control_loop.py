@@ -1,4 +1,4 @@
-"""Closed-loop tests of the controller on the SEA leg testbed (exohil.control._testbed):
+"""Closed-loop tests of the controller on the SEA leg testbed (exohil.studies.control.testbed):
 Theorem 1, bumpless switching, safety-layer fuzzing, allocation-free step."""
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from exohil.control import (
     build_controller,
     closed_loop_metrics,
 )
-from exohil.control._testbed import SEALegTestbed, TwoLinkLeg, WearerSpec, gait_cycle
-from exohil.runtime.interfaces import SensorFrame
+from exohil.studies.control.testbed import SEALegTestbed, TwoLinkLeg, WearerSpec, gait_cycle
+from exohil.interfaces import SensorFrame
 
 PH = np.linspace(0, 2 * np.pi, 200, endpoint=False)
 

@@ -18,9 +18,9 @@ from exohil.control._sea_estimator import (
     sea_kalman_design,
     sea_model,
 )
-from exohil.control._testbed import TwoLinkLeg, gait_cycle
+from exohil.studies.control.testbed import TwoLinkLeg, gait_cycle
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import SensorFrame
+from exohil.interfaces import SensorFrame
 
 K_S, B_R, D_R = 635.0, 0.0526, 0.1
 RES = 2.0 * math.pi / 8192
@@ -332,7 +332,7 @@ def test_closed_loop_on_the_simulator_with_the_sea_model():
     decomposition (with the law's SEA-model ``q_hat, qd_hat``) stays an identity, no fault,
     no NaN command, and the law's velocity error against the true state stays at the
     kinematic filter's level (measured 0.06-0.09 rad/s on 30 s runs; bound 0.15)."""
-    from exohil.control.diagnose import residual_diagnosis
+    from exohil.studies.control.diagnose import residual_diagnosis
     from exohil.data.cohort import generate_cohort
     from exohil.dynamics import SEAParams
     sea = SEAParams()

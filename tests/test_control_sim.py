@@ -11,7 +11,7 @@ import torch
 
 from exohil.control import ControllerParams, SafetyParams
 from exohil.errors import ParameterError
-from exohil.sim import simulate
+from exohil.studies.session import simulate
 
 torch.set_num_threads(1)
 KNEES = [1, 3]
@@ -134,7 +134,7 @@ def test_theorem1_on_the_simulator_z_converges(cohort, models):
 
 
 def test_optimised_mode_and_given_reference(cohort):
-    from exohil.sim.session import normative_cycle
+    from exohil.studies.session import normative_cycle
     cyc = normative_cycle(cohort, "walking") + np.array([0.0, 0.05, 0.0, 0.05])
     log = simulate(cohort, 0, "walking", "optimised", seconds=3, seed=0, reference=cyc)
     assert log.metrics["nan_commands"] == 0 and log.metrics["faults"] == []
@@ -233,7 +233,7 @@ def test_simulator_preset_step_is_allocation_free(models, traced_growth):
     feed-forward, no qdd_r rate term) keep the tick allocation-free."""
 
     from exohil.control import ConstantReference, build_controller
-    from exohil.runtime.interfaces import SensorFrame
+    from exohil.interfaces import SensorFrame
     _, _, exo, sea = models
     p = ControllerParams.simulator(motor_damping=0.1, uf_rate_ff=0.5)
     q0 = np.array([0.1, 0.3, 0.1, 0.3])
@@ -264,7 +264,7 @@ def test_cycle_reference_compensates_the_heel_strike_delay():
     import math
 
     from exohil.control import CycleReference
-    from exohil.runtime.interfaces import SensorFrame
+    from exohil.interfaces import SensorFrame
     ph = np.linspace(0, 2 * np.pi, 100, endpoint=False)
     cyc = np.stack([np.sin(ph), np.cos(ph)], axis=1)
     T, dt, delay = 1.1, 1e-3, 0.03

@@ -15,11 +15,11 @@ from _helpers import WalkingFrames, exo_inverse_dynamics, run_transparent_laws
 
 from exohil.control import ControllerParams, build_controller
 from exohil.control import _kernels as K
-from exohil.control._testbed import TwoLinkLeg
+from exohil.studies.control.testbed import TwoLinkLeg
 from exohil.dynamics import SEAParams
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import SensorFrame
-from exohil.sim.baseline_control import (
+from exohil.interfaces import SensorFrame
+from exohil.control._baseline import (
     TransparentController,
     constant_jerk_gains,
     constant_jerk_process_noise,
@@ -205,9 +205,9 @@ def test_options_lower_the_cuff_torque_on_the_simulator():
     the earlier filtered-difference law (``transparent="difference"``) and the motors off
     (the issue's ratio, cuff torque at the knees); then the fault fallback of the controller
     with each law: lower cuff torque, nothing at the torque limit, a smoother command."""
-    from exohil.control._simstudy import fault_fallback, transparency, transparent_variant
+    from exohil.studies.control.simulated import fault_fallback, transparency, transparent_variant
     from exohil.data.cohort import generate_cohort
-    from exohil.sim.session import TRANSPARENT_OPTIONS
+    from exohil.studies.session import TRANSPARENT_OPTIONS
     ds = generate_cohort(2, 0, trials_per_task=1, cycles_per_trial=4)
     # the simulator's default is the options this file tests
     assert TRANSPARENT_OPTIONS == {"accel_estimator": "kalman", "torque_rate_cutoff_hz": 100.0}

@@ -34,7 +34,7 @@ def test_fault_fallback_is_transparent_on_the_simulator():
     """A real fault (one NaN knee reading) latches transparent mode; with the simulator
     preset's torque loop the wearer then feels less than a third of the motors-off drag and
     nothing at the torque limit; the earlier law is worse than the motors off."""
-    from exohil.control._simstudy import fault_fallback
+    from exohil.studies.control.simulated import fault_fallback
     from exohil.data.cohort import generate_cohort
     ds = generate_cohort(1, 7, trials_per_task=1, cycles_per_trial=4)
     sea = SEAParams()

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from exohil.control._simstudy import closed_loop, per_wearer, transparency
+from exohil.studies.control.simulated import closed_loop, per_wearer, transparency
 from exohil.data.cohort import generate_cohort
 from exohil.errors import ParameterError
 

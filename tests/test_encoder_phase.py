@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from exohil.control._simstudy import DetectorScore
+from exohil.studies.control.simulated import DetectorScore
 from exohil.errors import ParameterError
-from exohil.learning._anomaly_source import EncoderPhase, oscillator_phase
+from exohil.learning.anomaly import EncoderPhase, oscillator_phase
 
 
 def _knee(t):
@@ -121,11 +121,11 @@ def test_calibrated_to_wearer_is_the_benchmarks_step_on_a_copy():
     """calibrated_to_wearer simulates the wearer's normal walk, drops the start-up and
     calibrates a *copy* the way calibrate_wearer_stream does on that recording (same
     template, same scale); the given detector is unchanged; bad input is refused."""
-    from exohil.control._simstudy import calibrated_to_wearer
+    from exohil.studies.control.simulated import calibrated_to_wearer
     from exohil.data.cohort import generate_cohort
-    from exohil.learning._anomaly_source import recording_from_log
+    from exohil.studies.anomaly.source import recording_from_log
     from exohil.learning.anomaly import VAEDetector, WindowSpec
-    from exohil.sim import simulate
+    from exohil.studies.session import simulate
     ds = generate_cohort(1, 11, trials_per_task=2, cycles_per_trial=5)
     spec = WindowSpec(1.0, 0.1, 1000.0, 50.0, ("knee_l", "knee_r"), "both", "spring",
                       "torque")

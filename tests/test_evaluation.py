@@ -1,4 +1,4 @@
-"""Tests of exohil.report.evaluation (modes x tasks, paper Figs. 14 and 16).
+"""Tests of exohil.studies.evaluation (modes x tasks, paper Figs. 14 and 16).
 
 Small runs (a few simulated seconds). Numbers are checked against closed forms (effort and
 power of sinusoids), the simulator's own metric code (a second implementation), a direct
@@ -14,7 +14,7 @@ import pytest
 
 from exohil.data import JOINTS
 from exohil.errors import DataError, ParameterError, UnknownWearerError
-from exohil.report import evaluation as ev
+from exohil.studies import evaluation as ev
 
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
@@ -174,7 +174,7 @@ def test_evaluate_modes_structure_and_invariants(walking_result):
     # the result (without the raw logs) is strict JSON for metrics.json
     import json
 
-    from exohil._jsonutil import to_json
+    from exohil.jsonutil import to_json
     back = json.loads(to_json({k: v for k, v in r.items() if k != "logs"}))
     assert back["modes"]["optimised"]["extensor_rms_nm"]["n"] >= 2
     # an impedance mode tracks its reference: q_d is logged and differs from transparent

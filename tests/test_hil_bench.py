@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from exohil.learning._bo_bench import summarise
-from exohil.learning._bo_surrogate import (
+from exohil.studies.hil.benchmark import summarise
+from exohil.studies.hil.surrogate import (
     SurrogateEvaluator,
     SurrogateParams,
     make_dmp,
@@ -84,7 +84,7 @@ def test_ray_backend_gives_the_same_runs_as_local():
     # a run's numbers depend only on its item (seeds, wearer), never on the worker: Ray and
     # local processes must return identical observations, deployed costs and settings
     pytest.importorskip("ray")
-    from exohil.learning._bo_bench import run_hil_benchmark
+    from exohil.studies.hil.benchmark import run_hil_benchmark
 
     kw = {"methods": ("exohil", "random"), "n_wearers": 1, "seeds": (1,), "minutes": 0.5,
           "n_jobs": 1}
@@ -102,7 +102,7 @@ def test_ray_backend_gives_the_same_runs_as_local():
 
 def test_authors_starts_is_validated_and_recorded():
     from exohil.errors import ParameterError
-    from exohil.learning._bo_bench import _settings, run_hil_benchmark
+    from exohil.studies.hil.benchmark import _settings, run_hil_benchmark
 
     with pytest.raises(ParameterError, match="authors_starts"):
         run_hil_benchmark(authors_starts=0)

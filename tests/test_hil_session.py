@@ -10,15 +10,16 @@ import pytest
 import torch
 
 from exohil.errors import StateFileError
-from exohil.learning._bo_surrogate import (
+from exohil.studies.hil.surrogate import (
     SurrogateEvaluator,
     make_dmp,
     make_wearers,
     sampled_gait_weights,
 )
 from exohil.learning.bayesopt import HILBayesOpt
-from exohil.learning.optimizers import RandomSearch
-from exohil.runtime.hil_session import HILSession, SessionConfig, crossfade, run_personalize
+from exohil.learning.bayesopt._optimizers import RandomSearch
+from exohil.runtime.hil_session import HILSession, SessionConfig, crossfade
+from exohil.studies.hil.personalize import run_personalize
 
 torch.set_num_threads(1)
 
@@ -93,7 +94,7 @@ def test_killed_session_resumes_with_every_completed_evaluation(tmp_path, kill_a
 
 def test_wearer_from_dataset_averages_the_walking_cycles():
     from exohil.data import Dataset, Trial, Wearer
-    from exohil.runtime.hil_session import wearer_from_dataset
+    from exohil.studies.hil.personalize import wearer_from_dataset
 
     stride = 1.2
     t = np.arange(0.0, 6 * stride, 0.01)
@@ -110,7 +111,8 @@ def test_wearer_from_dataset_averages_the_walking_cycles():
 
 
 def test_sweep_summary_amplitude_and_roughness_of_a_sine_cycle():
-    from exohil.runtime.hil_session import profile_metrics, sweep_summary
+    from exohil.runtime.hil_session import profile_metrics
+    from exohil.studies.hil.personalize import sweep_summary
 
     k = np.arange(101)
     h = 2 * np.pi / 100

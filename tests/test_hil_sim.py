@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from exohil.errors import ParameterError
-from exohil.learning.hil_cost import hil_cost
+from exohil.learning.bayesopt._cost import hil_cost
 
 WEARER = 3      # the "new" wearer of generate_cohort(4, 7)
 
@@ -22,8 +22,8 @@ def cohort():
 
 
 def _evaluator(cohort, **kw):
-    from exohil.learning._bo_simulator import SimulatorEvaluator
-    from exohil.learning._bo_surrogate import make_dmp
+    from exohil.studies.hil.simulator import SimulatorEvaluator
+    from exohil.studies.hil.surrogate import make_dmp
     kw.setdefault("seconds", 30.0)
     return SimulatorEvaluator(cohort, WEARER, 0.5, dmp=make_dmp(), **kw)
 
@@ -34,7 +34,7 @@ def _cycles(q, n):
 
 def _distorted(q_h):
     """The wearer's cycle 40 % larger around its mean and 10 % of a cycle late."""
-    from exohil.learning._bo_surrogate import _shift
+    from exohil.studies.hil.surrogate import _shift
     m = q_h.mean(axis=0)
     big = m + 1.4 * (q_h - m)
     return np.stack([_shift(big[:, j], 0.10) for j in range(2)], axis=1)
@@ -79,8 +79,8 @@ def test_reference_switch_has_no_jump_with_crossfade(cohort):
 
 def test_switching_reference_series_equals_the_base_class_series():
     # the own basis used at a switch / blend must give the CycleReference's own values
-    from exohil.learning._bo_simulator import SwitchingCycleReference
-    from exohil.runtime.interfaces import SensorFrame
+    from exohil.studies.hil.simulator import SwitchingCycleReference
+    from exohil.interfaces import SensorFrame
 
     t = np.linspace(0, 2 * np.pi, 101)
     cyc = np.column_stack([0.5 + 0.4 * np.sin(t) + 0.1 * np.cos(3 * t), 0.3 * np.cos(2 * t)])
@@ -135,7 +135,7 @@ def test_cut_short_and_conflict_marked(cohort):
 
 @pytest.mark.slow
 def test_simulator_session_and_failed_evaluations(cohort, tmp_path):
-    from exohil.learning._bo_surrogate import sampled_gait_weights
+    from exohil.studies.hil.surrogate import sampled_gait_weights
     from exohil.learning.bayesopt import HILBayesOpt
     from exohil.runtime.hil_session import HILSession, SessionConfig
     ev = _evaluator(cohort, seconds=50.0, conflict="stumble", severity="high", seed=2)
@@ -163,8 +163,8 @@ def test_simulator_session_and_failed_evaluations(cohort, tmp_path):
 
 
 def test_recheck_walks_each_profile_again_and_ranks_a_distorted_one_worse(cohort):
-    from exohil.learning._bo_surrogate import sampled_gait_weights
-    from exohil.runtime.hil_session import recheck_profiles
+    from exohil.studies.hil.surrogate import sampled_gait_weights
+    from exohil.studies.hil.personalize import recheck_profiles
     ev = _evaluator(cohort, seconds=25.0)
     mask = ev.dmp.mask(10)
     x0 = sampled_gait_weights(ev.wearer, ev.dmp, mask, 0)
@@ -180,7 +180,7 @@ def test_recheck_walks_each_profile_again_and_ranks_a_distorted_one_worse(cohort
 
 def test_vae_score_through_streaming_scorer(cohort):
     from exohil.learning.anomaly import VAEDetector, WindowSpec, build_features, make_windows
-    from exohil.sim import simulate
+    from exohil.studies.session import simulate
     spec = WindowSpec(window_s=0.5, stride_s=0.1)
     log = simulate(cohort, 0, "walking", "transparent", seconds=6.0, seed=0)  # not WEARER
     k = [log.joints.index(j) for j in spec.joints]
@@ -204,7 +204,7 @@ def test_vae_score_through_streaming_scorer(cohort):
 
 
 def test_bad_input(cohort, tmp_path):
-    from exohil.runtime.hil_session import run_personalize
+    from exohil.studies.hil.personalize import run_personalize
     ev = _evaluator(cohort, seconds=4.0)
     with pytest.raises(ParameterError):
         ev.walk(np.zeros((2, 50, 2)))
@@ -233,7 +233,7 @@ def test_cli_personalize_simulator(tmp_path):
 
 
 def test_benchmark_run_on_simulator():
-    from exohil.learning._bo_bench import run_one_simulator, summarise
+    from exohil.studies.hil.benchmark import run_one_simulator, summarise
     item = {"wearer_index": 3, "n_wearers": 2, "wearer_seed": 7, "seed": 0, "method": "random",
             "n_evals": 3, "lam": 0.5}
     r = run_one_simulator(item)

@@ -10,7 +10,7 @@ from exohil.learning.translator import (
     train_translators,
     translate_walking,
 )
-from exohil.runtime.hil_session import run_personalize
+from exohil.studies.hil.personalize import run_personalize
 
 KNEES = ("knee_l", "knee_r")
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from exohil.errors import SafetyFault
-from exohil.runtime.interfaces import Backend, Controller, SensorFrame
+from exohil.interfaces import Backend, Controller, SensorFrame
 from exohil.runtime.loop import RealTimeLoop
 
 

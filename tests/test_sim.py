@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import Backend
+from exohil.interfaces import Backend
 from exohil.sim import Plant, SensorModel, SensorParams, SimBackend, VirtualWearer, conflicts
 from exohil.units import resolution_rad
 
@@ -266,7 +266,7 @@ def test_simbackend_is_a_backend(dyn, cohort):
 def test_simbackend_under_the_runtime_loop(dyn, cohort):
     """The same loop that drives a robot drives the simulator (simulated clock)."""
     from exohil.runtime.loop import RealTimeLoop
-    from exohil.sim import TransparentController
+    from exohil.control import TransparentController
     vw = VirtualWearer(cohort, 0, "walking", seed=0)
     tr = vw.trajectory(0.3)
     sea = SEAParams()

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from exohil.errors import DataError, ParameterError
-from exohil.sim import SimulationLog, conflicts, simulate
+from exohil.sim import SimulationLog, conflicts
+from exohil.studies.session import simulate
 
 pytest.importorskip("exohil.dynamics")
 ALL = ("hip_l", "knee_l", "hip_r", "knee_r")
@@ -136,7 +137,8 @@ def test_every_conflict_group_gives_a_labelled_recording(cohort, group, tmp_path
 def test_make_backend_drives_like_simulate(cohort):
     """The backend path and simulate() run the same physics: same seed, same controller
     kind -> the same trajectory."""
-    from exohil.sim import TransparentController, make_backend
+    from exohil.control import TransparentController
+    from exohil.sim import make_backend
     be, traj, cf = make_backend(cohort, 0, "walking", seconds=3.0, seed=4, conflict="tremor")
     assert cf is not None and cf.kind == "tremor"
     ctrl = TransparentController(be.plant.sea, be.joints)

@@ -14,7 +14,7 @@ from exohil.learning.translator import (
     load_translators,
     save_translators,
 )
-from exohil.learning.translator_bench import MODELS, make_model
+from exohil.studies.translator.benchmark import MODELS, make_model
 
 torch.set_num_threads(1)
 

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from exohil.errors import DataError, ModelMismatchError
-from exohil.learning import translator_bench as tb
-from exohil.learning._translator_data import LinearCodec, encode_dataset
-from exohil.learning.translator_bench import (
+from exohil.studies.translator import benchmark as tb
+from exohil.learning.translator._data import LinearCodec, encode_dataset
+from exohil.studies.translator.benchmark import (
     MODELS,
     TranslationProblem,
     make_problems,

@@ -48,7 +48,7 @@ def train_anomaly(
 ):
     """Train the VAE conflict detector on normal recordings of a cohort (all five tasks)."""
     from exohil.data import Dataset
-    from exohil.learning.anomaly_bench import SCORE_POOL_S, train_anomaly_model
+    from exohil.studies.anomaly.benchmark import SCORE_POOL_S, train_anomaly_model
 
     pool = SCORE_POOL_S if score_pool_s is None else (score_pool_s or None)
     ds = Dataset.load(cohort)
@@ -128,7 +128,7 @@ def benchmark_anomaly(
     from dataclasses import replace
 
     from exohil.errors import ParameterError
-    from exohil.learning.anomaly_bench import (
+    from exohil.studies.anomaly.benchmark import (
         FULL,
         QUICK,
         check_config,
@@ -177,8 +177,9 @@ def benchmark_anomaly(
         return
     n = (cfg.n_train * 5 + len(cfg.scenarios) * len(cfg.severities) * cfg.n_test
          * len(cfg.test_tasks) + cfg.n_test + 3)
+    from exohil.report.figures import draw
     with progress_bar("benchmark anomaly", n, show_progress(json_)) as adv:
-        res = run_benchmark(cfg, out_dir=out, progress=adv)
+        res = run_benchmark(cfg, out_dir=out, progress=adv, draw=draw)
     pool = cfg.score_pool_s
     say(f"source: {res['source']}; torque {torque}, calibration {calibration}, "
         f"template {template}, ablation {ablation}, score "

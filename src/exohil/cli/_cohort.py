@@ -8,7 +8,7 @@ import typer
 
 from exohil.cli import cohort_app, figure_app
 from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress
-from exohil.data._containers import TASKS
+from exohil.data import TASKS
 
 
 @cohort_app.command("generate")

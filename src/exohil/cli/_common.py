@@ -26,8 +26,8 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from exohil._jsonutil import to_json
 from exohil.errors import ExohilError
+from exohil.jsonutil import to_json
 
 err_console = Console(stderr=True, highlight=False)
 

@@ -25,7 +25,7 @@ def _floats(text: str) -> list[float]:
 
 def _cohort(path):
     if path is None:
-        from exohil.control._simstudy import default_cohort
+        from exohil.studies.control.simulated import default_cohort
         return default_cohort()
     from exohil.data import Dataset
     return Dataset.load(path)
@@ -77,14 +77,14 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
     """Score, w(s) and z through a holding conflict (like the paper's Fig. 12)."""
     import numpy as np
 
-    from exohil.control._figure import plot_impedance_figure
-    from exohil.control._study import holding_conflict_run
     from exohil.errors import ParameterError
+    from exohil.report.figures_impedance import plot_impedance_figure
+    from exohil.studies.control.testbed_study import holding_conflict_run
 
     if plant not in ("sim", "testbed"):
         raise ParameterError(f"--plant must be sim or testbed, got {plant!r}")
     if plant == "sim":
-        from exohil.control._simstudy import sim_holding_run
+        from exohil.studies.control.simulated import sim_holding_run
         det = None
         if anomaly_model is not None:
             from exohil.learning.anomaly import load_detector
@@ -178,7 +178,7 @@ def control_fallback(cohort: Path | None = typer.Option(None, "--cohort",
                      json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Fault fallback on the simulator: normative walking, one NaN knee reading, then the
     latched transparent mode; cuff torque against motors off and the transparent baseline."""
-    from exohil.control._simstudy import fault_fallback, simulator_params
+    from exohil.studies.control.simulated import fault_fallback, simulator_params
 
     params = simulator_params(**({} if law is None else {"transparent_law": law}))
     res = fault_fallback(_cohort(cohort), wearer, seconds=seconds, fault_at_s=fault_at,
@@ -212,7 +212,7 @@ def control_wearers(cohort: Path | None = typer.Option(None, "--cohort",
                     json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """The issue-5 ratios (normative residual, observer error, transparency) per wearer of a
     cohort, with median / min / max and how many wearers meet each target."""
-    from exohil.control._simstudy import per_wearer
+    from exohil.studies.control.simulated import per_wearer
 
     ds = _cohort(cohort)
     idx = None if wearers is None else [int(x) for x in _floats(wearers)]
@@ -267,8 +267,8 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
                                                          help="sim: " + _TRANSPARENT_HELP),
                   json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Closed-loop metrics vs beta and B (tables of docs/control.md)."""
-    from exohil.control._study import sweep
     from exohil.errors import ParameterError
+    from exohil.studies.control.testbed_study import sweep
 
     if plant not in ("sim", "testbed"):
         raise ParameterError(f"--plant must be sim or testbed, got {plant!r}")
@@ -278,7 +278,7 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
         raise ParameterError("--actuator, --gains and --transparent apply to --plant sim only "
                              "(the testbed sweeps the rotor inertia with --B)")
     if plant == "sim":
-        from exohil.control._simstudy import sim_sweep
+        from exohil.studies.control.simulated import sim_sweep
         secs = 30.0 if seconds is None else seconds
         ds = _cohort(cohort)
         names = None if actuator is None else [x.strip() for x in actuator.split(",")
@@ -331,7 +331,7 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
             f"{100 * r['impedance_residual_ratio']:.0f} % | {100 * r['dob_error_ratio']:.0f} % "
             f"| {r['transparent_reduction']:.2f}x | {r['faults']} |")
     if json:
-        emit_json({"plant": "exohil.control._testbed", "seconds": seconds, "rows": rows})
+        emit_json({"plant": "exohil.studies.control.testbed", "seconds": seconds, "rows": rows})
 
 
 @control_app.command("boundary-layer")
@@ -342,7 +342,7 @@ def control_boundary_layer(stiffness: float = typer.Option(635.0, "--K",
                            zeta: float = typer.Option(0.7, help="Damping ratio for K_v."),
                            json: bool = typer.Option(False, "--json")):
     """Boundary-layer eigenvalues (eq. boundary_Layer) for the paper's K_v and the chosen one."""
-    from exohil.control._study import boundary_layer_table
+    from exohil.studies.control.testbed_study import boundary_layer_table
 
     rows = boundary_layer_table(stiffness, _floats(inertias), zeta_bl=zeta)
     say("| B | K_v | omega_n (rad/s) | damping ratio | max Re(lambda) | 2% settling (s) |")

@@ -21,7 +21,9 @@ def demo(
     from rich.status import Status
 
     from exohil.cli._common import err_console
-    from exohil.report.demo import run_demo
+    from exohil.report.demo_report import build_report
+    from exohil.report.figures import draw
+    from exohil.studies.demo import run_demo
 
     live = show_progress(json_out)
     status = Status("starting", console=err_console) if live else None
@@ -38,7 +40,8 @@ def demo(
     if status is not None:
         status.start()
     try:
-        metrics = run_demo(out, quick=quick, on_stage=on_stage)
+        metrics = run_demo(out, quick=quick, on_stage=on_stage, draw=draw)
+        build_report(out, metrics)
     finally:
         if status is not None:
             status.stop()

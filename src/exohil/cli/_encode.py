@@ -29,7 +29,7 @@ def encode(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Encode each column as DMP weights and report the encoding RMSE in degrees."""
-    from exohil.data._containers import JOINTS
+    from exohil.data import JOINTS
     from exohil.data.loaders import read_recording
     from exohil.primitives import encode_columns
 

@@ -37,10 +37,9 @@ def benchmark_hil(
     json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
 ):
     """Compare this optimiser with the authors' protocol, CMA-ES and random search."""
-    from exohil.learning._bo_bench import (
+    from exohil.studies.hil.benchmark import (
         EXTRA_METHODS,
         METHODS,
-        plot_convergence,
         run_hil_benchmark,
     )
 
@@ -59,9 +58,10 @@ def benchmark_hil(
                                           anomaly_model=anomaly_model)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        from exohil.data import atomic_write_text
+        from exohil.report.figures import draw
+        from exohil.storage import atomic_write_text
         atomic_write_text(out / "hil_benchmark_runs.json", json.dumps(runs))
-        plot_convergence(runs, summary, out / "hil_benchmark.png")
+        draw("hil_convergence", (runs, summary), out / "hil_benchmark.png")
         summary["files"] = {"runs": str(out / "hil_benchmark_runs.json"),
                             "figure": str(out / "hil_benchmark.png")}
     say(f"evaluator: {summary['evaluator']}, {summary['n_wearers']} wearers x "
@@ -107,8 +107,8 @@ def personalize(
     json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
 ):
     """Online HIL personalisation of the walking profile for one wearer."""
-    from exohil.learning.hil_cost import check_lambda
-    from exohil.runtime.hil_session import LAMBDA_SWEEP, run_personalize
+    from exohil.learning.bayesopt import check_lambda
+    from exohil.studies.hil.personalize import LAMBDA_SWEEP, run_personalize
 
     lams = LAMBDA_SWEEP if lam == "sweep" else (check_lambda(float(lam)),)
     if halve_after < 0:
@@ -142,8 +142,9 @@ def personalize(
                   f"(SE {rc['best_minus_start']['se']:.2g})")
     table = None
     if len(results) > 1:
-        from exohil.runtime.hil_session import plot_lambda_sweep, sweep_summary
-        fig = plot_lambda_sweep(results, out / "lambda_sweep.png")
+        from exohil.report.figures import draw
+        from exohil.studies.hil.personalize import sweep_summary
+        fig = draw("lambda_sweep", results, out / "lambda_sweep.png")
         say(f"figure: {fig}")
         table = sweep_summary(results)
         say("lambda  amplitude deg (best / model-best / start / intent)  "

@@ -55,7 +55,7 @@ def simulate_cmd(
 ):
     """Simulate a wearer in the exoskeleton and record every signal to MCAP."""
     from exohil.data import Dataset
-    from exohil.sim.session import simulate
+    from exohil.studies.session import simulate
 
     if actuated not in ACTUATED:
         raise ParameterError(f"--actuated must be one of {', '.join(ACTUATED)}, got "
@@ -64,12 +64,12 @@ def simulate_cmd(
         raise ParameterError(f"--seconds must be > 0, got {seconds}")
     opts, law = None, {}
     if transparent is not None:
-        from exohil.control._simstudy import transparent_variant
+        from exohil.studies.control.simulated import transparent_variant
         opts, law = transparent_variant(transparent)
     params = None
     if law and mode not in ("transparent", "noexo", "motors_off"):
-        from exohil.control._simstudy import simulator_params
         from exohil.dynamics import SEAParams
+        from exohil.studies.control.simulated import simulator_params
         params = simulator_params(SEAParams(), **law)
     ds = Dataset.load(cohort)
     n_steps = int(round(seconds / 1e-3))

@@ -1,6 +1,6 @@
 """``exohil benchmark translator`` and ``exohil train translator``.
 
-Thin layer over :mod:`exohil.learning.translator_bench` and :mod:`exohil.learning.translator`.
+Thin layer over :mod:`exohil.studies.translator.benchmark` and :mod:`exohil.learning.translator`.
 """
 
 from __future__ import annotations
@@ -74,8 +74,8 @@ def benchmark_translator(
                                                  "the Fig. 10-like figure."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
-    from exohil.learning import translator_bench as tb
     from exohil.runtime.parallel import check_backend
+    from exohil.studies.translator import benchmark as tb
 
     check_backend(backend)
     kernels, discrete = _kernel_lists(list(ctx.args), quick)
@@ -117,12 +117,13 @@ def benchmark_translator(
                                                  for j, ok in bj.items()))
     say(f"wall time {wall:.1f} s")
     if out is not None:
-        from exohil.data._storage import atomic_write_text
+        from exohil.storage import atomic_write_text
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "translator_benchmark.json", to_json(result) + "\n")
         atomic_write_text(out / "translator_tables.txt", text + "\n")
         if "nn" in model_list:
-            tb.save_figure(bench, out / "translator_fig10.png")
+            from exohil.report.figures import draw
+            draw("translator", bench, out / "translator_fig10.png")
         say(f"wrote {out}/translator_benchmark.json, translator_tables.txt"
             f"{', translator_fig10.png' if 'nn' in model_list else ''}")
     if json_out:

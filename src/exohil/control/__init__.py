@@ -1,6 +1,11 @@
-"""Variable impedance control, disturbance observer, singular-perturbation SEA controller and
-safety layer (paper section VII)."""
+"""Variable impedance control, disturbance observer, singular-perturbation SEA controller,
+safety layer (paper section VII), and the transparent-mode and baseline controllers.
 
+The controllers see :class:`~exohil.interfaces.SensorFrame` objects and an anomaly score,
+nothing else: this package never imports the simulator, the learned modules or the runtime.
+"""
+
+from exohil.control._baseline import JointPD, TransparentController, ZeroTorque
 from exohil.control._controller import (
                                         FAULT_INVALID,
                                         FAULT_JOINT,
@@ -14,7 +19,13 @@ from exohil.control._controller import (
                                         check_mode,
                                         fault_names,
 )
-from exohil.control._filters import FilteredDerivative, KinematicKalman, kalman_gains
+from exohil.control._filters import (
+                                        FilteredDerivative,
+                                        KinematicKalman,
+                                        kalman_gains,
+                                        polynomial_kalman_gains,
+                                        polynomial_model,
+)
 from exohil.control._observer import DisturbanceObserver, observer_gain_scalar, proposition1_radius
 from exohil.control._params import (
                                         MODES,
@@ -41,4 +52,6 @@ __all__ = [
     "Reference", "ConstantReference", "CycleReference", "PhaseReference",
     "WeightParams", "ScoreScaling", "weight", "calibrate_score_scaling",
     "closed_loop_metrics",
+    "TransparentController", "JointPD", "ZeroTorque",
+    "polynomial_kalman_gains", "polynomial_model",
 ]

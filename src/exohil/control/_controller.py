@@ -29,7 +29,7 @@ from exohil.control._sea_estimator import SEAKalman
 from exohil.control._weighting import weight_scalar
 from exohil.dynamics import Dynamics
 from exohil.errors import ParameterError, SafetyFault
-from exohil.runtime.interfaces import Controller, SensorFrame
+from exohil.interfaces import Controller, SensorFrame
 from exohil.units import resolution_rad
 
 # Fault bits (``ImpedanceController.fault``), latched until ``clear_faults()``.

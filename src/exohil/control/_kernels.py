@@ -298,7 +298,7 @@ def transparent_loop(M, C, g, q, theta, tau_s, V, W, P, dt):  # noqa: N803
     ``tau_d = M_exo qdd + C_exo qd + g_exo``, ``k_p = B omega^2 / K``,
     ``k_d = 2 zeta omega B / K``.
 
-    The law of :class:`exohil.sim.baseline_control.TransparentController` (derived and
+    The law of :class:`exohil.control._baseline.TransparentController` (derived and
     documented there), with ``tau_d`` from the controller's own exo-link model (``M, C, g``
     of this tick's DOB evaluation) and the same estimators: filtered finite differences
     (coefficients ``P_TR_AV`` velocity, ``P_TR_AA`` acceleration) of the measured ``q``,

@@ -280,7 +280,7 @@ class ControllerParams:
     transparent_law : {"torque_loop", "feedforward"}
         The law of transparent mode (also the fallback on any fault). ``"torque_loop"``
         (:meth:`simulator`'s): the SEA torque loop of
-        :class:`~exohil.sim.baseline_control.TransparentController` to the exo links' own
+        :class:`~exohil.control._baseline.TransparentController` to the exo links' own
         inverse dynamics, ``u = tau_s - k_p e + D thetadot - k_d edot + B qdd`` with its
         filtered-difference estimators (eq. uf's ``K_v`` term is not added: the loop has its
         own ``k_d``). ``"feedforward"`` (the default, the earlier law): ``u = C qd + g + k_t
@@ -531,7 +531,7 @@ class ControllerParams:
         wearers' knees reach 97 % of it in normal walking), and ``K_z(t) = K_z w /
         w_nominal`` (``scale_K_z_with_w``: through a holding conflict with ``w`` held at
         0.6 the knees' ``z`` is 0.38 rad/s RMS with it against 0.72 without, 165 against
-        1563 saturated ticks, ``python -m exohil.control.diagnose --hold-w 0.6
+        1563 saturated ticks, ``python -m exohil.studies.control.diagnose --hold-w 0.6
         [--no-scale-kz]``; at the nominal weight it changes nothing)."""
         base = dict(K_z=18.0, beta=100.0, latency_s=1.5e-3, qdd_r_rate_term=False,
                     scale_K_z_with_w=True, scale_k_g_with_w=True,

@@ -20,7 +20,7 @@ import numpy as np
 
 from exohil.control import _kernels as _K
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import SensorFrame
+from exohil.interfaces import SensorFrame
 
 
 @runtime_checkable

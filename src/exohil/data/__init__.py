@@ -1,4 +1,5 @@
-"""Data layer: containers, storage, loaders, segmentation and the virtual cohort."""
+"""Data layer: containers, dataset files, loaders, MCAP logs, segmentation and the virtual
+cohort."""
 
 from exohil.data._containers import (
     DISCRETE_TASKS,
@@ -12,7 +13,6 @@ from exohil.data._containers import (
     check_task,
     is_rhythmic,
 )
-from exohil.data._storage import atomic_path, atomic_write_bytes, atomic_write_text
 
 _LAZY = {
     "load_bovi": "exohil.data.reference",
@@ -39,5 +39,4 @@ def __getattr__(name):
 __all__ = [*_LAZY,
     "DISCRETE_TASKS", "EVENT_NAMES", "JOINTS", "RHYTHMIC_TASKS", "TASKS",
     "Dataset", "Trial", "Wearer", "check_task", "is_rhythmic",
-    "atomic_path", "atomic_write_bytes", "atomic_write_text",
 ]

@@ -267,7 +267,7 @@ class Dataset:
 
     # --- storage ------------------------------------------------------------------------
     def save(self, path) -> None:
-        """Write to an HDF5 file atomically (see :mod:`exohil.data._storage`)."""
+        """Write to an HDF5 file atomically (see :mod:`exohil.storage`)."""
         from exohil.data._storage import save_dataset
         save_dataset(self, path)
 

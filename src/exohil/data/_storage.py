@@ -16,56 +16,17 @@ Writes are reproducible: no timestamps are stored, so the same dataset gives the
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from exohil.errors import EmptyFileError, FormatError
+from exohil.storage import atomic_path
 
 FORMAT = "exohil-dataset"
 FORMAT_VERSION = 1
-
-
-@contextlib.contextmanager
-def atomic_path(path, suffix: str | None = None):
-    """Yield a temporary path next to ``path``; on success rename it onto ``path``.
-
-    Nothing half-written is ever left at ``path``: on any exception the temporary file is
-    removed and ``path`` keeps its previous content (or stays absent).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".part",
-                               dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make user files private
-    try:
-        yield Path(tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
-    with atomic_path(path) as tmp:
-        Path(tmp).write_bytes(data)
-
-
-def atomic_write_text(path, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` atomically."""
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _json(obj) -> str:
@@ -105,7 +66,7 @@ def save_dataset(dataset, path) -> None:
 
 def load_dataset(path):
     """Read a dataset file written by :func:`save_dataset`."""
-    from exohil.data._containers import Dataset, Trial, Wearer
+    from exohil.data import Dataset, Trial, Wearer
 
     path = Path(path)
     if not path.exists():

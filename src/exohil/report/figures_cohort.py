@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from exohil.data._containers import Dataset
-from exohil.data._storage import atomic_path
+from exohil.data import Dataset
 from exohil.data.reference import REFERENCE_JOINTS
 from exohil.data.stats import cohort_stats
 from exohil.errors import ParameterError
+from exohil.storage import atomic_path
 
 FORMATS = ("png", "pdf", "svg", "jpg")
 

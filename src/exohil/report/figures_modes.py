@@ -5,75 +5,30 @@ Each task is a row of three panels, as in the paper: (a) flexor-like effort (the
 for the paper's tibialis-anterior EMG RMS), (b) extensor-like effort (quadriceps-femoris EMG
 RMS), (c) the exo's mean transferred power per step. Bars are the mean over strides /
 repetitions, whiskers +/- 1 SD, one bar per mode (transparent, normative, optimised, no exo).
-The inputs are the dicts returned by :func:`exohil.report.evaluation.evaluate_modes`.
+The inputs are the dicts returned by :func:`exohil.studies.evaluation.evaluate_modes`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from exohil.data._storage import atomic_path
 from exohil.errors import ParameterError
-from exohil.report.evaluation import fell_back
+from exohil.storage import atomic_path
+from exohil.studies.evaluation import MODE_LABELS, TASK_TITLES, caption_modes, fell_back
+from exohil.studies.evaluation import mode_results as _as_results
 
 __all__ = ["plot_modes", "save_modes_figure", "caption_modes", "FORMATS", "MODE_LABELS",
            "TASK_TITLES"]
 
 FORMATS = ("png", "pdf", "svg")
-MODE_LABELS = {"transparent": "Transparent", "normative": "Normative",
-               "optimised": "Optimised", "noexo": "W/O exo"}
 _COLORS = {"transparent": "#9e9e9e", "normative": "#4c72b0", "optimised": "#dd8452",
            "noexo": "#55a868"}
-TASK_TITLES = {"walking": "Walking", "stair_ascent": "Stair ascent",
-               "stair_descent": "Stair descent", "squat": "Squat",
-               "sit_to_stand": "Sit-to-stand", "squat_sit_to_stand": "Squat + sit-to-stand"}
 _PANELS = (("flexor_rms_nm", "flexor-like effort RMS (N*m)", "TA EMG stand-in"),
            ("extensor_rms_nm", "extensor-like effort RMS (N*m)", "QF EMG stand-in"),
            ("power_per_step_w", "exo power per step (W)", "power transferred"))
-
-
-def _as_results(results) -> dict:
-    if isinstance(results, Mapping) and "modes" in results and "task" in results:
-        return {results["task"]: results}
-    if not isinstance(results, Mapping) or not results:
-        raise ParameterError("plot_modes needs an evaluate_modes result or a non-empty "
-                             "mapping task -> result")
-    for t, r in results.items():
-        if not (isinstance(r, Mapping) and "modes" in r):
-            raise ParameterError(f"results[{t!r}] is not an evaluate_modes result")
-    return dict(results)
-
-
-def caption_modes(results, *, figure: str = "Fig. 14") -> str:
-    """The figure's caption: what is shown, and that the wearers are a virtual cohort."""
-    res = _as_results(results)
-    tasks = ", ".join(TASK_TITLES.get(t, t) for t in res)
-    r0 = next(iter(res.values()))
-    n = {t: {m: r["modes"][m]["n_strides"] for m in r["modes"]} for t, r in res.items()}
-    n_txt = "; ".join(f"{TASK_TITLES.get(t, t)}: " + ", ".join(
-        f"{MODE_LABELS.get(m, m)} {k}" for m, k in d.items()) for t, d in n.items())
-    combined = (" Squat + sit-to-stand: the two were simulated as two sessions and their "
-                "repetitions pooled (the paper joins them with a 1 s pause)."
-                if "squat_sit_to_stand" in res else "")
-    faulted = [f"{TASK_TITLES.get(t, t)} {MODE_LABELS.get(m, m)}" for t, r in res.items()
-               for m, row in r["modes"].items() if fell_back(m, row)]
-    fault_txt = (" Hatched bars: the controller latched a safety fault and ran in transparent "
-                 f"mode for the rest of the session ({', '.join(faulted)})." if faulted else "")
-    return (f"Analogue of the paper's {figure}: effort and assistance by mode ({tasks}). "
-            "(a) flexor-like effort, RMS per stride of the positive (flexion) part of the "
-            "wearer's active knee torque - the stand-in for the paper's tibialis-anterior EMG; "
-            "(b) extensor-like effort, RMS of the negative (extension) part - the stand-in for "
-            "quadriceps-femoris EMG; (c) the exo's mean transferred power per step "
-            "(sum over the knee SEAs of tau_o * qd; positive = the exo does work on the leg). "
-            "Bars: mean over strides (or repetitions), whiskers: +/- 1 SD. "
-            f"Wearer {r0['wearer_id']}, {r0['seconds']:g} s simulated per mode, seed "
-            f"{r0['seed']}. The wearers are a VIRTUAL cohort built on group-level reference "
-            "data (Bovi et al. 2011 adult gait), simulated with the exohil plant and wearer "
-            "model - not recordings of people, and effort is a torque, not EMG. "
-            f"Strides per mode: {n_txt}.{combined}{fault_txt}")
 
 
 def plot_modes(results, *, title: str | None = None, modes: Sequence[str] | None = None):
@@ -81,7 +36,7 @@ def plot_modes(results, *, title: str | None = None, modes: Sequence[str] | None
 
     Parameters
     ----------
-    results : an :func:`~exohil.report.evaluation.evaluate_modes` result (one task, Fig. 14)
+    results : an :func:`~exohil.studies.evaluation.evaluate_modes` result (one task, Fig. 14)
         or a mapping task -> result (several rows, Fig. 16).
     title : str, optional
     modes : sequence of str, optional

@@ -3,7 +3,7 @@
 Exoskeleton joint drivers speak vendor protocols; this backend implements one small, fully
 documented protocol ("exohil SEA-CAN v1") and keeps the encoding in a :class:`SeaCanCodec` you
 can subclass for your drivers. Everything else (scaling, watchdog, stance signal, the
-:class:`~exohil.runtime.interfaces.Backend` contract) stays the same.
+:class:`~exohil.interfaces.Backend` contract) stays the same.
 
 SEA-CAN v1 (classic CAN, 8-byte payloads, little endian), per joint driver with node id ``n``:
 
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exohil.errors import ParameterError, SafetyFault
-from exohil.runtime.interfaces import Backend, SensorFrame
+from exohil.interfaces import Backend, SensorFrame
 
 CMD_BASE, ENC_BASE, STATUS_BASE = 0x100, 0x180, 0x200
 

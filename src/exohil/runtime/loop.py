@@ -1,7 +1,7 @@
 """The real-time loop: the only code in exohil that reads a clock.
 
 ``RealTimeLoop`` runs ``read -> controller.step -> write`` at a fixed rate against any
-:class:`~exohil.runtime.interfaces.Backend` (the simulator or a robot). It owns the last line of
+:class:`~exohil.interfaces.Backend` (the simulator or a robot). It owns the last line of
 defence that does not depend on the controller being correct:
 
 - a command that is not finite is never written: the loop writes zero torque instead
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import Backend, Controller
+from exohil.interfaces import Backend, Controller
 
 
 @dataclass

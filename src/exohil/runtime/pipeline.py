@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import exohil
-from exohil._jsonutil import to_json
-from exohil.data._storage import atomic_write_text
+from exohil.jsonutil import to_json
+from exohil.storage import atomic_write_text
 
 
 def code_version() -> str:
@@ -49,6 +49,7 @@ class Pipeline:
     params: dict
     on_stage: Callable[[str, str], None] | None = None  # (stage, "start"|"cached"|"done")
     config: object | None = None  # the run's configuration object, for stage functions
+    draw: Callable | None = None  # figure drawer for stage functions (exohil.studies.figures)
     results: dict[str, StageResult] = field(default_factory=dict)
 
     def __post_init__(self):

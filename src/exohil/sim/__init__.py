@@ -4,31 +4,38 @@
 - :class:`VirtualWearer` (intent from the cohort, own impedance, feed-forward, stance loads);
 - :mod:`~exohil.sim.conflicts` (asynchronisation, imbalance/fatigue, holding; labelled);
 - :mod:`~exohil.sim.sensors` (2048-line encoders, spring torque, strain gauges, latency);
-- :class:`SimBackend` (the :class:`~exohil.runtime.interfaces.Backend` of the simulator);
-- :mod:`~exohil.sim.baseline_control` (transparent-mode torque control, joint PD);
-- :func:`~exohil.sim.session.simulate` -> :class:`~exohil.sim.session.SimulationLog`.
+- :class:`SimBackend` (the :class:`~exohil.interfaces.Backend` of the simulator);
+- :func:`~exohil.sim.session.simulate` (one :class:`SimConfig` and a controller) ->
+  :class:`~exohil.sim.session.SimulationLog`.
 
-See docs/simulator.md.
+The simulator is handed a controller (any :class:`~exohil.interfaces.Controller`); it never
+builds one. :func:`exohil.studies.session.simulate` runs a session in a named mode.
+See docs/guide/simulate.md.
 """
 
 from exohil.sim import conflicts, sensors
 from exohil.sim._backend import SimBackend
 from exohil.sim._plant import Plant, PlantState
 from exohil.sim._wearer import VirtualWearer, WearerImpedance, WearerTrajectory
-from exohil.sim.baseline_control import JointPD, TransparentController, ZeroTorque
 from exohil.sim.sensors import SensorModel, SensorParams
 from exohil.sim.session import (
-                                MODES,
-                                SimulationLog,
-                                controller_for,
-                                make_backend,
-                                read_mcap,
-                                simulate,
+    HOLD_SPEED_RAD_S,
+    PlantSetup,
+    SimConfig,
+    SimulationLog,
+    build_plant,
+    exo_gravity_function,
+    exo_inverse_dynamics_function,
+    exo_links_model,
+    make_backend,
+    read_mcap,
+    simulate,
 )
 
 __all__ = [
     "Plant", "PlantState", "VirtualWearer", "WearerImpedance", "WearerTrajectory",
-    "SimBackend", "SensorModel", "SensorParams", "TransparentController", "JointPD",
-    "ZeroTorque", "simulate", "SimulationLog", "MODES", "conflicts", "sensors",
-    "make_backend", "read_mcap", "controller_for",
+    "SimBackend", "SensorModel", "SensorParams", "simulate", "SimConfig", "PlantSetup",
+    "SimulationLog", "conflicts", "sensors", "make_backend", "read_mcap", "build_plant",
+    "exo_gravity_function", "exo_inverse_dynamics_function", "exo_links_model",
+    "HOLD_SPEED_RAD_S",
 ]

@@ -1,4 +1,4 @@
-""":class:`SimBackend`: the simulator behind the :class:`~exohil.runtime.interfaces.Backend`
+""":class:`SimBackend`: the simulator behind the :class:`~exohil.interfaces.Backend`
 interface, so the same controller code drives the simulation and the robot."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import Backend, SensorFrame
+from exohil.interfaces import Backend, SensorFrame
 
 __all__ = ["SimBackend"]
 

@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import SensorFrame
+from exohil.interfaces import SensorFrame
 
 __all__ = ["Plant", "PlantState"]
 

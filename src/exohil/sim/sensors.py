@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import SensorFrame
+from exohil.interfaces import SensorFrame
 from exohil.units import resolution_rad
 
 __all__ = ["SensorParams", "SensorModel", "quantise"]

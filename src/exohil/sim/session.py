@@ -1,14 +1,14 @@
-"""A simulated session: a virtual wearer in the exoskeleton under a controller, logged.
+"""A simulated session: a virtual wearer in the exoskeleton under a given controller, logged.
 
-:func:`simulate` wires :class:`~exohil.sim.VirtualWearer`, :class:`~exohil.sim.Plant` (with
-:class:`~exohil.sim.sensors.SensorModel`) and a controller, runs at the control period ``dt``
-(1 kHz) and returns a :class:`SimulationLog` with every signal, the conflict labels and the
-effort metrics.
-
-Modes: ``transparent`` (:class:`~exohil.sim.baseline_control.TransparentController` unless a
-controller is given), ``motors_off`` (the exo worn, u = 0: the reference for transparency),
-``noexo`` (the wearer alone: no exo links, no SEA, no controller); any other mode is forwarded
-to ``exohil.control.build_controller(mode, dynamics, sea, ...)`` when that exists.
+:func:`simulate` builds :class:`~exohil.sim.VirtualWearer` and :class:`~exohil.sim.Plant`
+(with :class:`~exohil.sim.sensors.SensorModel`) from one :class:`SimConfig`, runs the
+controller it is handed at the control period ``dt`` (1 kHz) and returns a
+:class:`SimulationLog` with every signal, the conflict labels and the effort metrics. The
+simulator never builds a controller itself: it is handed a
+:class:`~exohil.interfaces.Controller`, or a factory that builds one from the session's
+:class:`PlantSetup` (the plant, its rigid-body models and the actuator).
+:func:`exohil.studies.session.simulate` runs a session in a named mode (transparent,
+normative, ...), building the controller for it.
 
 Effort metrics (EMG stand-ins, per stride = between left heel strikes, or per repetition for
 squat / sit-to-stand):
@@ -20,14 +20,15 @@ squat / sit-to-stand):
   (heel strike to the next heel strike of either leg, or a repetition), summed over the actuated
   joints, averaged over steps. Positive = the exo does work on the leg.
 
-``tau_e_rms_nm``: RMS of the true interaction torque at the actuated joints (at the knees for
-``noexo``, where it is the wearer's corrective torque with no robot).
+``tau_e_rms_nm``: RMS of the true interaction torque at the actuated joints (at the knees
+without the exo, where it is the wearer's corrective torque with no robot).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,35 +36,117 @@ from threadpoolctl import threadpool_limits
 
 from exohil.data import JOINTS, is_rhythmic
 from exohil.errors import ParameterError
+from exohil.interfaces import Controller
 from exohil.sim import conflicts as _conflicts
 from exohil.sim._plant import Plant
 from exohil.sim._wearer import VirtualWearer, WearerImpedance
-from exohil.sim.baseline_control import TransparentController, ZeroTorque
 from exohil.sim.sensors import SensorModel, SensorParams
 
-__all__ = ["simulate", "SimulationLog", "MODES", "build_plant", "exo_gravity_function",
-           "make_backend", "read_mcap",
-           "normative_cycle",
-           "exo_inverse_dynamics_function", "exo_links_model"]
+__all__ = ["simulate", "SimConfig", "PlantSetup", "SimulationLog", "build_plant",
+           "exo_gravity_function", "make_backend", "read_mcap",
+           "exo_inverse_dynamics_function", "exo_links_model", "HOLD_SPEED_RAD_S"]
 
-MODES: tuple[str, ...] = ("transparent", "motors_off", "noexo")
 HOLD_SPEED_RAD_S = 0.2
-# the strain-gauge heel-strike detection (threshold 0.6 on the rising stance signal) fires about
-# 30 ms after the true heel strike (measured by the evaluation engineer, 2.8 % of a stride):
-# the controller's cycle reference is told so (exohil.control.CycleReference)
-HEEL_STRIKE_DETECTION_DELAY_S = 0.03
-#: The transparent-mode law the simulator builds (:class:`TransparentController` options):
-#: the constant-jerk Kalman acceleration and a 100 Hz torque-rate corner. On the README
-#: cohort's 10 wearers the knees' cuff torque falls to 1/6.24 of motors off (median; the
-#: earlier cascaded-difference law, ``TRANSPARENT_VARIANTS["difference"]``, 1/4.46), and the
-#: command's per-tick change p99 from 21.6 to 8.7 N*m (docs/control.md, "Transparent torque
-#: loop options"). ``ControllerParams.simulator()`` sets the same law for the impedance
-#: controller's transparent mode and fault fallback.
-TRANSPARENT_VARIANTS = {
-    "kalman": {"accel_estimator": "kalman", "torque_rate_cutoff_hz": 100.0},
-    "difference": {"accel_estimator": "difference", "torque_rate_cutoff_hz": None},
-}
-TRANSPARENT_OPTIONS = TRANSPARENT_VARIANTS["kalman"]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """What one simulated session simulates: the wearer, the task, the plant and its sensors.
+
+    The controller is not part of it (:func:`simulate` is handed one).
+
+    Attributes
+    ----------
+    wearer : int or str
+        Index or id of the wearer in the dataset.
+    task : str
+        One of :data:`exohil.data.TASKS`.
+    seconds, dt, substeps : float, float, int
+        Duration (s), control period (s; 1 kHz), plant sub-steps per period.
+    seed : int or None
+        Seeds the wearer's variability, the conflict draw and the sensor noise.
+    conflict : str or None
+        A kind or group of :mod:`exohil.sim.conflicts` (seeded onset); None for none.
+    severity : str or float
+        ``low|medium|high`` or a number in the kind's unit.
+    exo : bool
+        False: the wearer alone (no exo links, no SEA, no controller).
+    noise : bool
+        Sensor noise and latency on (quantisation always on).
+    sensor_params : SensorParams or None
+        The sensor chain (overrides ``noise``; default ``SensorParams()``).
+    sea : exohil.dynamics.SEAParams or None
+        The actuator (default ``SEAParams()``: K = 635 N*m/rad).
+    actuated : tuple of str
+        Joints with an SEA (default the knees; all four is the paper's robot).
+    support : bool, float or None
+        Constant knee support (extension) torque added to the command during squat and
+        sit-to-stand, as in the paper's data collection. None/True: 15 % of the wearer's peak
+        quasi-static knee moment for the task (tuned per wearer); a float: N*m; False: none.
+        The wearer is taken as adapted to it: its feed-forward knee extension torque is
+        reduced by the support (otherwise the support would just push it off its intent).
+    impedance : WearerImpedance or None
+        The wearer's own joint impedance (default :class:`WearerImpedance`).
+    exo_params : exohil.dynamics.ExoParams or None
+        The exo's links (default ``ExoParams()``).
+    """
+
+    wearer: int | str = 0
+    task: str = "walking"
+    seconds: float = 20.0
+    seed: int | None = None
+    conflict: str | None = None
+    severity: str | float = "medium"
+    exo: bool = True
+    noise: bool = True
+    dt: float = 1e-3
+    substeps: int = 4
+    sea: object | None = None
+    actuated: tuple[str, ...] = ("knee_l", "knee_r")
+    support: bool | float | None = None
+    impedance: WearerImpedance | None = None
+    exo_params: object | None = None
+    sensor_params: SensorParams | None = None
+
+    def __post_init__(self):
+        s = self.seconds
+        if isinstance(s, bool) or not (isinstance(s, (int, float)) and math.isfinite(s)
+                                        and s > 0):
+            raise ParameterError(f"seconds must be a finite number > 0, got {s!r}")
+        if self.conflict is not None:
+            _conflicts.check_kind(self.conflict)
+        object.__setattr__(self, "actuated", tuple(self.actuated))
+
+
+@dataclass(eq=False)
+class PlantSetup:
+    """What a controller factory is given for one session.
+
+    Attributes
+    ----------
+    plant : Plant
+        The plant (``plant.joints``, ``plant.actuated``).
+    dynamics, wearer_dynamics : exohil.dynamics.Dynamics
+        The full (legs + exo links) and the wearer's own rigid-body models; their difference
+        is the exo links' model (:func:`exo_links_model`).
+    sea : exohil.dynamics.SEAParams
+        The actuator.
+    wearer : VirtualWearer
+        The wearer (``wearer_id``, ``period_s_``: its stride or repetition time, s).
+    dt : float
+        Control period (s).
+    """
+
+    plant: Plant
+    dynamics: object
+    wearer_dynamics: object
+    sea: object
+    wearer: VirtualWearer
+    dt: float
+
+
+#: a controller, or a factory building one from the session's plant
+ControllerSource = Controller | Callable[[PlantSetup], Controller]
 
 
 @dataclass(eq=False)
@@ -135,7 +218,7 @@ class SimulationLog:
         return tuple(self.meta.get("joints", JOINTS))
 
     def channels(self) -> dict:
-        """Signal groups as written to MCAP (see :mod:`exohil.runtime.recorder`)."""
+        """Signal groups as written to MCAP (see :mod:`exohil.data.mcap`)."""
         torque = {"tau_spring": self.tau_spring, "tau_e": self.tau_e,
                   "tau_wearer": self.tau_wearer}
         if self.tau_ext is not None:
@@ -165,7 +248,7 @@ class SimulationLog:
 
     def save_mcap(self, path, progress=None):
         """Write every signal group to an MCAP file (one channel per group)."""
-        from exohil.runtime.recorder import write_channels
+        from exohil.data.mcap import write_channels
         meta = dict(self.meta)
         meta["conflicts"] = list(self.conflicts)
         meta["metrics"] = self.metrics
@@ -174,8 +257,8 @@ class SimulationLog:
     @classmethod
     def from_mcap(cls, path) -> SimulationLog:
         """Load a log written by :meth:`save_mcap`."""
+        from exohil.data.mcap import read_mcap
         from exohil.errors import FormatError
-        from exohil.runtime.recorder import read_mcap
         d = read_mcap(path)
         try:
             st, cm, tq = d["/exohil/state"], d["/exohil/command"], d["/exohil/torque"]
@@ -288,225 +371,58 @@ def build_plant(wearer: VirtualWearer, *, exo: bool = True, sea=None,
     return plant, dyn, wearer_dyn, sea
 
 
-def normative_cycle(dataset, task: str, joints=JOINTS, n_points: int = 200) -> np.ndarray:
-    """The dataset's mean gait cycle (rhythmic tasks) or mean movement (squat, sit-to-stand)
-    over all wearers and trials, shape (n_points, len(joints)), rad."""
-    return _mean_cycle(dataset.select(task=task), task, joints, n_points)
-
-
-def _mean_cycle(trials, task, joints, n_points):
-    from exohil.data.segment import cycles, movement
-    out = []
-    for tr in trials:
-        cols = [tr.joints.index(j) for j in joints]
-        if is_rhythmic(task):
-            c = cycles(tr, "l", n_points=n_points)
-            if c.size:
-                out.append(c[:, :, cols].mean(axis=0))
-        else:
-            out.append(movement(tr, n_points=n_points)[:, cols])
-    if not out:
-        raise ParameterError(f"no {task} trials in the dataset for a normative reference")
-    return np.mean(out, axis=0)
-
-
-def wearer_cycle(dataset, wearer_id: str, task: str, joints=JOINTS,
-                 n_points: int = 200) -> np.ndarray:
-    """The mean cycle of one wearer's own trials (n_points, len(joints)), rad: the stand-in
-    for optimised weights when none are given (the trajectory HIL optimisation converges
-    towards for that wearer)."""
-    return _mean_cycle(dataset.select(wearer=wearer_id, task=task), task, joints, n_points)
-
-
-def controller_for(mode, plant, dyn, wearer_dyn, sea, actuated, *, dataset=None, task=None,
-                   dt=1e-3, period_s=1.0, reference=None, wearer_id=None,
-                   control_params=None, control_model="exo",
-                   heel_strike_delay_s=HEEL_STRIKE_DETECTION_DELAY_S,
-                   follow_heel_strikes=True, transparent_options=None):
-    """The controller the simulator builds for one of its own sessions in ``mode``.
-
-    The single place where :func:`simulate` (and every consumer that must build the same
-    controller: the HIL simulator evaluator, the report's evaluation) constructs a controller.
-
-    - ``"transparent"``: :class:`TransparentController` (gravity + inverse-dynamics
-      compensation of the exo links) with ``transparent_options`` (default
-      :data:`TRANSPARENT_OPTIONS`: the constant-jerk Kalman acceleration; with
-      ``TRANSPARENT_VARIANTS["difference"]`` the earlier filtered differences, 50 Hz
-      acceleration cutoff with knees only, else 15 Hz);
-    - ``"motors_off"``: :class:`ZeroTorque`;
-    - any other mode of :data:`MODES`: ``exohil.control.build_controller(mode, ...)`` with the
-      exo links' model for the observer (``control_model="exo"``; ``"full"`` = ``dyn``) and
-      ``ControllerParams.simulator()`` gains (motor damping of ``sea`` compensated) unless
-      ``control_params`` is given.
-
-    Parameters: ``plant`` (gives ``joints``), ``dyn`` / ``wearer_dyn`` (the full and the
-    wearer's own dynamics; their difference is the exo links' model), ``sea``, ``actuated``
-    (joint names). ``reference`` is the desired trajectory; when None and ``dataset`` is given
-    it is the normative cycle (``normative`` / ``fixed_impedance``) or the wearer's own mean
-    cycle (``optimised``, needs ``wearer_id``) of ``task``, shape (n_points, len(joints)),
-    rad. ``dt`` and ``period_s`` in s. Raises :class:`ParameterError` when the mode needs
-    ``exohil.control`` and it is absent, or the analytic model for ``control_model="exo"``.
-    """
-    if mode == "transparent":
-        # knees only: a faster acceleration estimate for the B qdd compensation (measured,
-        # see exohil.sim.baseline_control); with actuated hips the default 15 Hz is better
-        knees_only = all(j.startswith("knee") for j in actuated)
-        opts = dict(TRANSPARENT_OPTIONS if transparent_options is None
-                    else transparent_options)
-        opts.setdefault("accel_cutoff_hz", 50.0 if knees_only else 15.0)
-        return TransparentController(
-            sea, plant.joints, actuated, exo_gravity=exo_gravity_function(dyn, wearer_dyn),
-            exo_inverse_dynamics=exo_inverse_dynamics_function(dyn, wearer_dyn), **opts)
-    if mode == "motors_off":
-        return ZeroTorque()
-    try:
-        from exohil.control import build_controller
-    except ImportError:
-        raise ParameterError(
-            f"mode {mode!r} needs exohil.control.build_controller, which is not available "
-            f"in this installation. Fix: use one of {', '.join(MODES)} or pass a controller"
-        ) from None
-    if reference is None and dataset is not None:
-        if mode in ("normative", "fixed_impedance"):
-            reference = normative_cycle(dataset, task, plant.joints)
-        elif mode == "optimised":
-            reference = wearer_cycle(dataset, wearer_id, task, plant.joints)
-    model = dyn
-    if control_model == "exo":
-        model = exo_links_model(dyn, wearer_dyn)
-        if model is None:
-            raise ParameterError("control_model='exo' needs the analytic planar model (the "
-                                 "exo links are the difference of two of them). Fix: "
-                                 "control_model='full'")
-    if control_params is None:
-        from exohil.control import ControllerParams
-        # the actuator's known motor-side damping D is compensated (+ D theta_dot)
-        control_params = ControllerParams.simulator(
-            motor_damping=float(getattr(sea, "damping_nms_per_rad", 0.0)))
-    return build_controller(mode, model, sea, reference=reference, dt=dt,
-                            cycle_period_s=period_s, actuated=actuated,
-                            params=control_params,
-                            heel_strike_delay_s=heel_strike_delay_s,
-                            follow_heel_strikes=follow_heel_strikes)
-
-
-_controller_for = controller_for  # the former private name (kept as an alias)
-
-
-def simulate(dataset, wearer, task: str, mode: str = "transparent", *, conflict=None,
-             severity="medium", seconds: float = 20.0, seed=None, controller=None,
-             noise: bool = True, dt: float = 1e-3, substeps: int = 4, sea=None,
-             actuated=("knee_l", "knee_r"), support: bool | float | None = None,
-             impedance: WearerImpedance | None = None, exo_params=None,
-             reference=None, control_params=None, control_model: str = "exo",
-             sensor_params: SensorParams | None = None, score_fn=None,
-             heel_strike_delay_s: float = HEEL_STRIKE_DETECTION_DELAY_S,
-             progress=None, transparent_options=None) -> SimulationLog:
-    """Simulate ``seconds`` of ``wearer`` doing ``task`` in ``mode``.
+def simulate(dataset, config: SimConfig, controller: ControllerSource | None = None, *,
+             score_fn=None, progress=None) -> SimulationLog:
+    """Simulate ``config.seconds`` of ``config.wearer`` doing ``config.task`` under
+    ``controller``.
 
     Parameters
     ----------
     dataset : exohil.data.Dataset
         The cohort holding the wearer's trials.
-    wearer : int or str
-        Index or id.
-    task : str
-        One of :data:`exohil.data.TASKS`.
-    mode : str
-        ``transparent``, ``motors_off``, ``noexo`` or a mode of ``exohil.control``.
-    conflict : str or None
-        A kind or group of :mod:`exohil.sim.conflicts` (seeded onset); None for none.
-    severity : str or float
-        ``low|medium|high`` or a number in the kind's unit.
-    seconds, dt, substeps : float, float, int
-        Duration, control period (1 kHz), plant sub-steps.
-    seed : int or None
-        Seeds the wearer's variability, the conflict draw and the sensor noise.
-    controller : exohil.runtime.interfaces.Controller or None
-        Overrides the mode's controller (ignored for ``noexo``). Its closed-loop metrics (if
-        it exposes ``tau_hat, q_d, qd_d, w``) compare ``tau_hat`` with ``tau_ext`` (its model
-        is unknown here; pass ``log.tau_int`` to ``closed_loop_metrics`` yourself for a
-        controller built on the exo links).
-    noise : bool
-        Sensor noise and latency on (quantisation always on).
-    sensor_params : SensorParams or None
-        The sensor chain (overrides ``noise``; default ``SensorParams()``).
-    support : bool, float or None
-        Constant knee support (extension) torque added to the command during squat and
-        sit-to-stand, as in the paper's data collection. None/True: 15 % of the wearer's peak
-        quasi-static knee moment for the task (tuned per wearer); a float: N*m; False: none.
-        The wearer is taken as adapted to it: its feed-forward knee extension torque is
-        reduced by the support (otherwise the support would just push it off its intent).
-    sea : exohil.dynamics.SEAParams or None
-        The actuator (default ``SEAParams()``: K = 635 N*m/rad).
-    actuated : tuple of str
-        Joints with an SEA (default the knees; all four is the paper's robot).
-    impedance : WearerImpedance or None
-        The wearer's own joint impedance (default :class:`WearerImpedance`).
-    exo_params : exohil.dynamics.ExoParams or None
-        The exo's links (default ``ExoParams()``).
-    reference : array (n_samples, n), exohil.control.Reference or None
-        q_d source of the impedance modes. None: normative / fixed_impedance use the
-        dataset's mean cycle (:func:`normative_cycle`), optimised the wearer's own mean
-        cycle (:func:`wearer_cycle`, a stand-in for optimised weights).
-    control_params : exohil.control.ControllerParams or None
-        Gains of an exohil.control controller (default ``ControllerParams.simulator()``,
-        tuned on this simulator; ``ControllerParams.paper()`` for the published values).
-    control_model : {"exo", "full"}
-        The rigid-body model an exohil.control controller (its DOB and eq. slow_controller)
-        is given: ``"exo"`` (default) the exoskeleton's own links, as on a real robot, so
-        its DOB estimates the cuff torque ``tau_int`` between wearer and robot (the paper's
-        tau_e of eq. dynRobot); ``"full"`` the wearer's legs + exo links the plant
-        integrates, so the DOB estimates ``tau_ext`` (the wearer's muscles as well). The
-        closed-loop metrics compare ``tau_hat`` with the torque that matches the model.
-    heel_strike_delay_s : float
-        The heel-strike detection delay an exohil.control cycle reference compensates
-        (default 30 ms, :data:`HEEL_STRIKE_DETECTION_DELAY_S`; 0 = phase 0 at the detection).
+    config : SimConfig
+        The wearer, task, plant and sensors.
+    controller : exohil.interfaces.Controller, callable(PlantSetup) -> Controller, or None
+        The controller (reset on the first sensor frame), or a factory building it from the
+        session's plant. Required with the exo worn; ignored with ``config.exo`` False.
+        Its internals ``tau_hat, q_d, qd_d, w`` are logged when it exposes them.
     score_fn : callable(controller, frame, t_s) -> float or None, optional
         An anomaly scorer called every tick before the controller steps; a returned number
         is passed to ``controller.set_score`` and the last one is logged as ``score``.
     progress : callable(int) or None
         Called with the number of periods done, now and then.
-    transparent_options : dict or None
-        :class:`TransparentController` options for ``mode="transparent"`` (default
-        :data:`TRANSPARENT_OPTIONS`; ``TRANSPARENT_VARIANTS["difference"]`` = the earlier
-        law). The impedance modes' own transparent law (fault fallback) is set by
-        ``control_params`` (``ControllerParams.transparent_*``).
+
+    Returns
+    -------
+    SimulationLog
+        ``meta["mode"]`` is None (the caller names the mode).
     """
-    if not isinstance(mode, str):
-        raise ParameterError(f"mode must be a string, got {mode!r}")
-    if control_model not in ("exo", "full"):
-        raise ParameterError(f"control_model must be 'exo' or 'full', got {control_model!r}")
-    if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
-        raise ParameterError(f"seconds must be a finite number > 0, got {seconds!r}")
-    if conflict is not None:
-        _conflicts.check_kind(conflict)
-    if controller is None and mode not in MODES:
-        try:
-            from exohil.control import MODES as control_modes
-        except ImportError:
-            control_modes = ()
-        if mode not in control_modes:
-            known = MODES + tuple(m for m in control_modes if m not in MODES)
-            raise ParameterError(f"unknown mode {mode!r}. Fix: use one of {', '.join(known)}")
+    if not isinstance(config, SimConfig):
+        raise ParameterError(f"config must be a SimConfig, got {type(config).__name__}")
+    c = config
+    seconds, dt, task, wearer = c.seconds, c.dt, c.task, c.wearer
+    exo = bool(c.exo)
+    if exo and controller is None:
+        raise ParameterError("simulate() with the exo worn needs a controller (or a factory "
+                             "of one). Fix: pass controller=..., or SimConfig(exo=False)")
     t_wall0 = time.perf_counter()
     t_cpu0 = time.process_time()
-    ss = np.random.SeedSequence(seed)
+    ss = np.random.SeedSequence(c.seed)
     s_wearer, s_conflict, s_sensors = (int(s.generate_state(1)[0]) for s in ss.spawn(3))
-    vw = VirtualWearer(dataset, wearer, task, seed=s_wearer, impedance=impedance)
-    exo = mode != "noexo"
-    plant, dyn, wearer_dyn, sea = build_plant(vw, exo=exo, sea=sea, actuated=actuated,
-                                              substeps=substeps, noise=noise,
-                                              sensor_params=sensor_params,
-                                              exo_params=exo_params)
+    vw = VirtualWearer(dataset, wearer, task, seed=s_wearer, impedance=c.impedance)
+    plant, dyn, wearer_dyn, sea = build_plant(vw, exo=exo, sea=c.sea, actuated=c.actuated,
+                                              substeps=c.substeps, noise=c.noise,
+                                              sensor_params=c.sensor_params,
+                                              exo_params=c.exo_params)
     plant.check_dt(dt)
     cf = None
-    if conflict is not None:
-        cf = _conflicts.make_conflict(conflict, severity, seconds=seconds, seed=s_conflict)
+    if c.conflict is not None:
+        cf = _conflicts.make_conflict(c.conflict, c.severity, seconds=seconds, seed=s_conflict)
     traj = vw.trajectory(seconds, dt, conflict=cf)
     n_steps, n = traj.q_h.shape
     act = plant.act_idx
     # support torque for the discrete tasks (extension = negative)
+    support = c.support
     support_nm = 0.0
     if exo and not is_rhythmic(task) and support is not False:
         if support is None or support is True:
@@ -537,11 +453,9 @@ def simulate(dataset, wearer, task: str, mode: str = "transparent", *, conflict=
     drive = plant.k_h * q_h + plant.d_h * qd_h + tau_x
     plant.set_drive(drive[0], q_h[0], qd_h[0], stance[0], heel[0])
     if exo:
-        ctrl = controller if controller is not None else controller_for(
-            mode, plant, dyn, wearer_dyn, sea, plant.actuated, dataset=dataset, task=task,
-            dt=dt, period_s=vw.period_s_, reference=reference, wearer_id=vw.wearer_id,
-            control_params=control_params, control_model=control_model,
-            heel_strike_delay_s=heel_strike_delay_s, transparent_options=transparent_options)
+        ctrl = controller
+        if not isinstance(ctrl, Controller) and callable(ctrl):
+            ctrl = ctrl(PlantSetup(plant, dyn, wearer_dyn, sea, vw, dt))
         ctrl.reset(frame)
     else:
         ctrl = None
@@ -649,25 +563,23 @@ def simulate(dataset, wearer, task: str, mode: str = "transparent", *, conflict=
     if rec:
         ctl_log = {"tau_hat": log_ctl[:, :n], "q_d": log_ctl[:, n:2 * n],
                    "qd_d": log_ctl[:, 2 * n:], "w": log_w}
-        ref_tau = tau_int if (control_model == "exo" and controller is None) else tau_ext
-        metrics.update(_control_metrics(plant, t, q, qd, ref_tau, u_full, ctl_log, ctrl))
-        metrics["control_model"] = control_model if controller is None else "given"
     meta = {"wearer_id": vw.wearer_id, "wearer_index": wearer if isinstance(wearer, int)
-            else None, "task": task, "mode": mode, "seed": seed, "dt_s": dt,
+            else None, "task": task, "mode": None, "seed": c.seed, "dt_s": dt,
             "substeps": plant.substeps, "joints": list(plant.joints),
             "actuated": list(plant.actuated), "seconds": seconds,
-            "mass_kg": vw.mass_kg, "height_m": vw.height_m, "noise": bool(noise),
+            "mass_kg": vw.mass_kg, "height_m": vw.height_m, "noise": bool(c.noise),
             "stride_s": vw.period_s_}
-    return SimulationLog(t=t, q=q, qd=qd, theta=theta, theta_d=theta_d, u=u_full,
-                         tau_spring=tau_spring, tau_e=tau_e, tau_wearer=tau_wearer, q_h=q_h,
-                         phase=traj.phase, stance=stance, heel_strike=heel, q_meas=log_fq,
-                         theta_meas=log_fth, tau_spring_meas=tau_spring_meas,
-                         stance_meas=log_fst, heel_strike_meas=log_fhs,
-                         conflict_code=traj.conflict_code.astype(int),
-                         conflict_severity=traj.conflict_value, tau_ext=tau_ext,
-                         tau_int=tau_int, score=log_score,
-                         **ctl_log, conflicts=[cf.to_dict()] if cf is not None else [],
-                         metrics=metrics, meta=meta)
+    log = SimulationLog(t=t, q=q, qd=qd, theta=theta, theta_d=theta_d, u=u_full,
+                        tau_spring=tau_spring, tau_e=tau_e, tau_wearer=tau_wearer, q_h=q_h,
+                        phase=traj.phase, stance=stance, heel_strike=heel, q_meas=log_fq,
+                        theta_meas=log_fth, tau_spring_meas=tau_spring_meas,
+                        stance_meas=log_fst, heel_strike_meas=log_fhs,
+                        conflict_code=traj.conflict_code.astype(int),
+                        conflict_severity=traj.conflict_value, tau_ext=tau_ext,
+                        tau_int=tau_int, score=log_score,
+                        **ctl_log, conflicts=[cf.to_dict()] if cf is not None else [],
+                        metrics=metrics, meta=meta)
+    return log
 
 
 def make_backend(dataset, wearer, task: str, *, seconds: float, seed=None, conflict=None,
@@ -718,32 +630,6 @@ def _cuff_torque(full_dyn, wearer_dyn, q, qd, tau_spring, dt):
     for k in range(q.shape[0]):
         f(q[k], qd[k], qdd[k], out[k])
     out -= tau_spring
-    return out
-
-
-def _control_metrics(plant, t, q, qd, tau_ext, u, ctl_log, ctrl) -> dict:
-    """Issue 5's closed-loop numbers on the actuated joints (see
-    :func:`exohil.control.closed_loop_metrics`), plus the controller's fault and saturation
-    counts."""
-    from exohil.control import closed_loop_metrics
-    params = getattr(ctrl, "params", None)
-    kw = {}
-    if params is not None:
-        kw = {"C_d": getattr(ctrl, "Cd", params.C_d), "K_d": getattr(ctrl, "Kd", params.K_d)}
-    skip = min(2.0, 0.5 * float(t[-1] - t[0]))
-    m = closed_loop_metrics({"t": t, "tau_ext": tau_ext, "q": q, "qd": qd, "u": u, **ctl_log},
-                            joints=list(plant.act_idx), skip_s=skip, **kw)
-    fault = int(getattr(ctrl, "fault", 0))
-    out = {k: m[k] for k in ("impedance_residual_ratio", "dob_error_ratio", "w_min",
-                             "nan_commands")}
-    out["tau_ext_rms_nm"] = m["tau_e_rms"]
-    out["control_joints"] = [plant.joints[i] for i in plant.act_idx]
-    out["saturated_ticks"] = int(getattr(ctrl, "n_saturated", 0))
-    try:
-        from exohil.control import fault_names
-        out["faults"] = fault_names(fault)
-    except ImportError:
-        out["faults"] = []
     return out
 
 

@@ -23,7 +23,7 @@ on the ticks farther than ``pad_s`` from any tick whose command the actuator did
 
 The controller's internals are read through ``simulate``'s ``score_fn`` hook (called before
 every control step, so the record of tick k is the state the controller left at tick k-1);
-nothing in the control loop changes. Run it as ``python -m exohil.control.diagnose``.
+nothing in the control loop changes. Run it as ``python -m exohil.studies.control.diagnose``.
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     Parameters
     ----------
     dataset : Dataset, optional
-        Default: the documented 1-wearer cohort (:func:`exohil.control._simstudy.default_cohort`).
+        Default: the documented 1-wearer cohort (:func:`exohil.studies.control.simulated.default_cohort`).
     heel_strike_delay_s : float or None
         Passed to :func:`exohil.sim.simulate` (None = its default, 30 ms).
     params, sea, sensor_params
@@ -113,10 +113,10 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     ``clip_rms_pct`` (RMS of the undelivered command), ``unsaturated_view`` ({"residual_pct",
     "excluded_fraction"}), ``identity_error_nm`` (max deviation of the decomposition).
     """
-    from exohil.control._simstudy import default_cohort, simulator_params
     from exohil.dynamics import SEAParams
     from exohil.errors import ParameterError
-    from exohil.sim import simulate
+    from exohil.studies.control.simulated import default_cohort, simulator_params
+    from exohil.studies.session import simulate
     for name, v in (("seconds", seconds), ("skip_s", skip_s), ("pad_s", pad_s)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ParameterError(f"residual_diagnosis: {name} must be a finite number >= 0, "
@@ -238,10 +238,10 @@ def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int
     ``sensor_params`` (a :class:`~exohil.sim.sensors.SensorParams`) changes the sensors of
     every run; ``params`` should then be told their resolution.
     """
-    from exohil.control._simstudy import default_cohort, simulator_params
     from exohil.dynamics import SEAParams
     from exohil.errors import ParameterError
-    from exohil.sim import simulate
+    from exohil.studies.control.simulated import default_cohort, simulator_params
+    from exohil.studies.session import simulate
     if wearer in tuple(train_wearers) or not tuple(train_wearers):
         raise ParameterError("velocity_floor: train_wearers must be non-empty and exclude "
                              f"the evaluated wearer {wearer!r}")
@@ -317,7 +317,7 @@ def format_diagnosis(d: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m exohil.control.diagnose",
+    ap = argparse.ArgumentParser(prog="python -m exohil.studies.control.diagnose",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
@@ -384,11 +384,11 @@ def main(argv=None) -> int:
                     help="with --velocity-floor: FIR length (ticks)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    from exohil.control._params import ControllerParams
-    from exohil.control._simstudy import simulator_params
+    from exohil.control import ControllerParams
     from exohil.dynamics import SEAParams
     from exohil.dynamics.sea import actuator_class
     from exohil.sim.sensors import SensorParams
+    from exohil.studies.control.simulated import simulator_params
     sea_kw = {} if a.B is None else {"inertia_kgm2": a.B}
     if a.no_envelope:
         sea_kw.update(speed_limit_rad_s=30.0, torque_limit_nm=100.0)
@@ -436,7 +436,7 @@ def main(argv=None) -> int:
     if gains == "actuator":
         p = ControllerParams.for_actuator(sea, p)
     if a.hold_w is not None:
-        from exohil.control._simstudy import default_cohort, sim_hold_at_weight
+        from exohil.studies.control.simulated import default_cohort, sim_hold_at_weight
         print(json.dumps(sim_hold_at_weight(default_cohort(), a.hold_w, seed=a.seed,
                                             params=p, sea=sea, sensor_params=sensors)))
         return 0

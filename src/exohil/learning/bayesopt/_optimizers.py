@@ -1,6 +1,6 @@
-"""Peer optimisers behind the ask/tell interface of :class:`~exohil.learning.HILBayesOpt`.
+"""Peer optimisers behind the ask/tell interface of :class:`~exohil.learning.bayesopt.HILBayesOpt`.
 
-All share :class:`exohil.learning._bo_base.AskTellBase`: the same start vector (the first
+All share :class:`exohil.learning.bayesopt._base.AskTellBase`: the same start vector (the first
 proposal is ``x0``), mask, safe ``+/- rel_bounds`` box and failure handling, so a benchmark
 compares search strategies and nothing else.
 
@@ -17,7 +17,7 @@ compares search strategies and nothing else.
   of its generation (CMA-ES only ranks, so this is "worst rank", never a learnt number).
 - :class:`RandomSearch`: uniform in the safe box.
 
-:func:`make_optimizer` builds any of them, or :class:`~exohil.learning.HILBayesOpt`, by name.
+:func:`make_optimizer` builds any of them, or :class:`~exohil.learning.bayesopt.HILBayesOpt`, by name.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ import warnings
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.learning._bo_base import AskTellBase, Observation
-from exohil.learning.bayesopt import HILBayesOpt
+from exohil.learning.bayesopt._base import AskTellBase, Observation
+from exohil.learning.bayesopt._hilbo import HILBayesOpt
 
 __all__ = ["AuthorsBayesOpt", "CMAES", "RandomSearch", "make_optimizer", "OPTIMIZERS"]
 
@@ -36,7 +36,7 @@ __all__ = ["AuthorsBayesOpt", "CMAES", "RandomSearch", "make_optimizer", "OPTIMI
 class AuthorsBayesOpt(AskTellBase):
     """The authors' protocol on ``bayes_opt`` (Matern 2.5, UCB, 5 random starts, halving).
 
-    Parameters are those of :class:`~exohil.learning._bo_base.AskTellBase` plus
+    Parameters are those of :class:`~exohil.learning.bayesopt._base.AskTellBase` plus
     ``n_random`` (random points after ``x0``, authors: 5), ``kappa`` (UCB weight),
     ``acq_random`` and ``acq_starts`` (random points and L-BFGS-B starts of the acquisition
     maximisation; package defaults 10 000 and 10). bayes_opt's L-BFGS-B uses finite-difference

@@ -27,8 +27,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from exohil import __version__
-from exohil.data._storage import atomic_write_text
+from exohil.jsonutil import to_json
 from exohil.runtime.pipeline import Pipeline
+from exohil.storage import atomic_write_text
+from exohil.studies.figures import Draw, maybe_draw
 
 VIRTUAL = ("Wearers are a virtual cohort generated around group-level real reference data "
            "(Bovi et al. 2011 mean +/- SD; published squat and sit-to-stand kinematics), not "
@@ -52,7 +54,6 @@ class DemoConfig:
 def _stage_cohort(ctx: Pipeline) -> dict:
     from exohil.data.cohort import generate_cohort
     from exohil.data.stats import cohort_stats
-    from exohil.report.figures_cohort import save_cohort_figure
 
     cfg: DemoConfig = ctx.config
     full = generate_cohort(cfg.n_wearers + 1, cfg.seed)
@@ -63,7 +64,8 @@ def _stage_cohort(ctx: Pipeline) -> dict:
     cohort.save(ctx.out / "cohort.h5")
     stats = cohort_stats(cohort)
     fig = ctx.out / "figures" / "fig06_cohort.png"
-    save_cohort_figure(cohort, fig, title="Virtual cohort vs Bovi et al. 2011 (mean +/- SD)")
+    maybe_draw(ctx.draw, "cohort", cohort, fig,
+               title="Virtual cohort vs Bovi et al. 2011 (mean +/- SD)")
     return {"file": "cohort.h5", "all_file": "cohort_all.h5", "train_wearers": train,
             "new_wearer": new, "match_fraction": stats["match_fraction"],
             "match_fraction_templates": stats.get("match_fraction_templates"),
@@ -72,7 +74,7 @@ def _stage_cohort(ctx: Pipeline) -> dict:
 
 def _stage_anomaly(ctx: Pipeline) -> dict:
     from exohil.data import Dataset
-    from exohil.learning.anomaly_bench import FULL, QUICK, run_benchmark
+    from exohil.studies.anomaly.benchmark import FULL, QUICK, run_benchmark
 
     cfg: DemoConfig = ctx.config
     cohort = Dataset.load(ctx.out / "cohort.h5")
@@ -83,7 +85,7 @@ def _stage_anomaly(ctx: Pipeline) -> dict:
     # in the benchmark's recording mode, assisted by default, all five tasks) is the one the
     # controller uses downstream
     bench = run_benchmark(QUICK if cfg.quick else FULL, out_dir=figdir, dataset=cohort,
-                          model_out=model)
+                          model_out=model, draw=ctx.draw)
     summary = {"trained_on": "the benchmark's training wearers",
                "config": "QUICK" if cfg.quick else "FULL"}
     bench["figures"] = [str(Path(f).resolve().relative_to(ctx.out.resolve()))
@@ -94,7 +96,7 @@ def _stage_anomaly(ctx: Pipeline) -> dict:
 def _stage_translator(ctx: Pipeline) -> dict:
     from exohil.data import Dataset
     from exohil.learning.translator import save_translators, train_translators
-    from exohil.learning.translator_bench import benchmark_dataset, save_figure, tables_text
+    from exohil.studies.translator.benchmark import benchmark_dataset, tables_text
 
     cfg: DemoConfig = ctx.config
     cohort = Dataset.load(ctx.out / "cohort.h5")
@@ -104,7 +106,7 @@ def _stage_translator(ctx: Pipeline) -> dict:
                               seed=cfg.seed, quick=cfg.quick)
     wall = time.perf_counter() - t0
     fig = ctx.out / "figures" / "fig10_translation.png"
-    save_figure(bench, fig)
+    maybe_draw(ctx.draw, "translator", bench, fig)
     # The HIL optimiser searches the two knees' weights (the paper's actuated joints), so the
     # translator that maps its result to the other tasks is trained on the knees too.
     models = train_translators(cohort, 20, 15, seed=cfg.seed, joints=("knee_l", "knee_r"))
@@ -123,10 +125,9 @@ def _rel(ctx: Pipeline, p) -> str:
 def _stage_impedance(ctx: Pipeline) -> dict:
     import numpy as np
 
-    from exohil.control._figure import plot_impedance_figure
-    from exohil.control._simstudy import sim_holding_run
     from exohil.data import Dataset
     from exohil.learning.anomaly import load_detector
+    from exohil.studies.control.simulated import sim_holding_run
 
     cfg: DemoConfig = ctx.config
     cohort = Dataset.load(ctx.out / "cohort.h5")
@@ -136,9 +137,10 @@ def _stage_impedance(ctx: Pipeline) -> dict:
     # walking well enough to calibrate w on (docs/control.md, Fig. 12)
     log = sim_holding_run(cohort, 0, seconds=12.0 if cfg.quick else 20.0, seed=cfg.seed,
                           detector=det, severity="high")
-    fig = plot_impedance_figure(log, ctx.out / "figures" / "fig12_impedance.png",
-                                stand_in=False, plant="exohil simulator, wearer 0 walking",
-                                score_name="VAE anomaly score (calibrated)")
+    fig = ctx.out / "figures" / "fig12_impedance.png"
+    maybe_draw(ctx.draw, "impedance", log, fig, stand_in=False,
+               plant="exohil simulator, wearer 0 walking",
+               score_name="VAE anomaly score (calibrated)")
     t = np.asarray(log["t"])
     on, off = log["hold"]
     hold = (t >= on) & (t < off)
@@ -203,7 +205,7 @@ def _replay_mcap(ctx: Pipeline, result: dict) -> str:
     import numpy as np
 
     from exohil.data import JOINTS, Dataset
-    from exohil.sim.session import simulate, wearer_cycle
+    from exohil.studies.session import simulate, wearer_cycle
 
     cfg: DemoConfig = ctx.config
     full = Dataset.load(ctx.out / "cohort_all.h5")
@@ -222,8 +224,8 @@ def _replay_mcap(ctx: Pipeline, result: dict) -> str:
 
 
 def _stage_hil(ctx: Pipeline) -> dict:
-    from exohil.learning._bo_bench import METHODS, run_hil_benchmark
-    from exohil.runtime.hil_session import LAMBDA_SWEEP, plot_lambda_sweep, run_personalize
+    from exohil.studies.hil.benchmark import METHODS, run_hil_benchmark
+    from exohil.studies.hil.personalize import LAMBDA_SWEEP, run_personalize
 
     cfg: DemoConfig = ctx.config
     info = ctx.results["cohort"].result
@@ -251,8 +253,8 @@ def _stage_hil(ctx: Pipeline) -> dict:
                                     anomaly_model=ctx.out / "models" / "anomaly.npz")
     main = runs[cfg.hil_lambda]
     mcap = _replay_mcap(ctx, main)
-    fig13 = plot_lambda_sweep([runs[k] for k in LAMBDA_SWEEP],
-                              ctx.out / "figures" / "fig13_lambda_sweep.png")
+    fig13 = ctx.out / "figures" / "fig13_lambda_sweep.png"
+    maybe_draw(ctx.draw, "lambda_sweep", [runs[k] for k in LAMBDA_SWEEP], fig13)
     if cfg.quick:  # a taste of the comparison; `exohil benchmark hil` is the real one
         bench, _raw = run_hil_benchmark(quick=True, n_wearers=2, seeds=(0,), minutes=2.0,
                                         methods=("exohil", "cmaes", "random"))
@@ -296,8 +298,12 @@ def _stage_modes(ctx: Pipeline) -> dict:
     import numpy as np
 
     from exohil.data import Dataset
-    from exohil.report.evaluation import COMBINED_TASK, evaluate_modes, evaluate_tasks
-    from exohil.report.figures_modes import save_modes_figure
+    from exohil.studies.evaluation import (
+        COMBINED_TASK,
+        caption_modes,
+        evaluate_modes,
+        evaluate_tasks,
+    )
 
     cfg: DemoConfig = ctx.config
     full = Dataset.load(ctx.out / "cohort_all.h5")
@@ -308,8 +314,9 @@ def _stage_modes(ctx: Pipeline) -> dict:
     walking = evaluate_modes(full, wearer, "walking", seconds=seconds, seed=cfg.seed,
                              references={"optimised": {"q": knee,
                                                        "joints": ["knee_l", "knee_r"]}})
-    fig14 = save_modes_figure(walking, ctx.out / "figures" / "fig14_modes_walking.png",
-                              figure="Fig. 14")
+    fig14 = {"path": ctx.out / "figures" / "fig14_modes_walking.png",
+             "caption": caption_modes(walking, figure="Fig. 14")}
+    maybe_draw(ctx.draw, "modes", walking, fig14["path"], figure="Fig. 14")
     refs = {}
     tr = hil.get("translation") or {}
     if tr.get("done"):
@@ -325,8 +332,9 @@ def _stage_modes(ctx: Pipeline) -> dict:
                            seconds=10.0 if cfg.quick else 20.0, seed=cfg.seed,
                            modes=("transparent", "normative", "optimised", "noexo")
                            if refs else ("transparent", "normative", "noexo"))
-    fig16 = save_modes_figure(other, ctx.out / "figures" / "fig16_modes_tasks.png",
-                              figure="Fig. 16")
+    fig16 = {"path": ctx.out / "figures" / "fig16_modes_tasks.png",
+             "caption": caption_modes(other, figure="Fig. 16")}
+    maybe_draw(ctx.draw, "modes", other, fig16["path"], figure="Fig. 16")
 
     def table(res, task):
         rows = []
@@ -375,14 +383,19 @@ STAGES = (
 )
 
 
-def run_demo(out, *, quick: bool = False, on_stage=None) -> dict:
-    """Run every stage into ``out`` and write ``metrics.json`` and ``report.html``."""
+def run_demo(out, *, quick: bool = False, on_stage=None, draw: Draw | None = None) -> dict:
+    """Run every stage into ``out`` and write ``metrics.json``; returns the metrics.
+
+    ``draw`` (:mod:`exohil.studies.figures`; :func:`exohil.report.figures.draw`) makes the
+    figures; :func:`exohil.report.demo_report.build_report` then writes ``report.html``
+    from the metrics (``exohil demo`` does both).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
     cfg = DemoConfig(quick=quick)
     t0 = time.perf_counter()
-    pipe = Pipeline(out, asdict(cfg), on_stage=on_stage, config=cfg)
+    pipe = Pipeline(out, asdict(cfg), on_stage=on_stage, config=cfg, draw=draw)
     results = {}
     for name, fn, deps in STAGES:
         results[name] = pipe.run(name, fn, deps=deps)
@@ -394,9 +407,5 @@ def run_demo(out, *, quick: bool = False, on_stage=None) -> dict:
         "timing_s": {**pipe.timings(), "total": time.perf_counter() - t0},
         "cached_stages": [n for n, r in pipe.results.items() if r.cached],
     }
-    from exohil._jsonutil import to_json
-    from exohil.report.demo_report import build_report
-
-    build_report(out, metrics)
     atomic_write_text(out / "metrics.json", to_json(metrics, indent=2))
     return metrics

@@ -76,7 +76,7 @@ def write_channels(path, t: np.ndarray, channels: Mapping[str, Mapping[str, np.n
     """
     from mcap.writer import CompressionType, Writer
 
-    from exohil.data import atomic_path
+    from exohil.storage import atomic_path
 
     t = np.asarray(t, dtype=float).reshape(-1)
     n = t.size

@@ -9,11 +9,15 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from exohil.control._controller import build_controller
-from exohil.control._params import ControllerParams, boundary_layer_eigenvalues, damping_ratio
-from exohil.control._testbed import SEALegTestbed, WearerSpec, gait_cycle
-from exohil.control._weighting import calibrate_score_scaling
+from exohil.control import (
+    ControllerParams,
+    boundary_layer_eigenvalues,
+    build_controller,
+    calibrate_score_scaling,
+    damping_ratio,
+)
 from exohil.control.metrics import closed_loop_metrics
+from exohil.studies.control.testbed import SEALegTestbed, WearerSpec, gait_cycle
 
 _PH = np.linspace(0.0, 2.0 * np.pi, 200, endpoint=False)
 

@@ -22,7 +22,7 @@ and returns the samples of the window at 1 kHz:
 - ``s``: the anomaly score of the robot's own signals: with a detector, the VAE through
   :class:`~exohil.learning.anomaly.StreamingScorer` (spring torque, joint angle, and the
   gait phase the detector was trained on: the adaptive oscillator on the measured left knee,
-  :class:`~exohil.learning._anomaly_source.EncoderPhase`; one score every ``stride_s`` of the
+  :class:`~exohil.learning.anomaly.EncoderPhase`; one score every ``stride_s`` of the
   model, held in between; NaN before
   the first full window, so those samples are dropped by J); **without a detector a stand-in**
   ``s = ||tau_hat_knees||^2 / tau_ref^2`` (the observer's interaction-torque estimate,
@@ -52,7 +52,7 @@ import math
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.learning.hil_cost import check_lambda
+from exohil.learning.bayesopt import check_lambda
 
 __all__ = ["SimulatorEvaluator", "SwitchingCycleReference", "STANDIN_TAU_REF_NM"]
 
@@ -208,8 +208,9 @@ class SimulatorEvaluator:
                  seconds: float = 900.0, noise: bool = True, conflict=None,
                  severity="medium", dt: float = 1e-3, score_conflict: bool = False,
                  warmup_s: float = 3.0):
-        from exohil.runtime.hil_session import wearer_from_dataset
-        from exohil.sim import session as _session
+        from exohil.sim import make_backend
+        from exohil.studies import session as _session
+        from exohil.studies.hil.personalize import wearer_from_dataset
 
         self.lam = check_lambda(lam)
         if not (math.isfinite(seconds) and seconds > 0):
@@ -220,9 +221,9 @@ class SimulatorEvaluator:
         self.dmp = dmp
         self.dt = float(dt)
         self.wearer = wearer_from_dataset(dataset, wearer)     # q_h (101, 2), stride time
-        backend, traj, cf = _session.make_backend(dataset, wearer, "walking", seconds=seconds,
-                                                  seed=seed, conflict=conflict,
-                                                  severity=severity, dt=dt, noise=noise)
+        backend, traj, cf = make_backend(dataset, wearer, "walking", seconds=seconds,
+                                         seed=seed, conflict=conflict,
+                                         severity=severity, dt=dt, noise=noise)
         self.backend, self.traj, self.conflict = backend, traj, cf
         plant = backend.plant
         self.joints = tuple(plant.joints)
@@ -245,8 +246,7 @@ class SimulatorEvaluator:
         self.detector = detector
         self.scorer = None
         if detector is not None:
-            from exohil.learning._anomaly_source import EncoderPhase
-            from exohil.learning.anomaly import StreamingScorer
+            from exohil.learning.anomaly import EncoderPhase, StreamingScorer
             self.scorer = StreamingScorer(detector, dt, joints=self.joints)
             # the phase the detector was trained on (adaptive oscillator on the measured left
             # knee), not the controller's heel-strike-locked reference phase

@@ -32,7 +32,7 @@ paper's Figs. 7-8 are per participant).
 
 Windows that contain NaN/inf get a NaN score and ``valid = False``; a stream shorter than one
 window yields no score. The equations of the network (re-parameterisation, L_VAE with its KL
-term) live in :mod:`exohil.learning._anomaly_vae`.
+term) live in :mod:`exohil.learning.anomaly._vae`.
 
 Departures from the paper (also in docs/anomaly.md): the paper does not give the window length,
 the network size or the sampling of the window; exohil uses 1 s windows decimated to 50 Hz, an
@@ -49,10 +49,10 @@ from pathlib import Path
 
 import numpy as np
 
-from exohil.data._containers import JOINTS
-from exohil.data._storage import atomic_path
+from exohil.data import JOINTS
 from exohil.errors import FormatError, ModelMismatchError, ParameterError
-from exohil.learning._anomaly_vae import WEIGHT_NAMES, NumpyVAE, net_from_weights, train_vae
+from exohil.learning.anomaly._vae import WEIGHT_NAMES, NumpyVAE, net_from_weights, train_vae
+from exohil.storage import atomic_path
 
 __all__ = [
     "INPUTS", "TORQUE_SOURCES", "CHANNEL_WEIGHTINGS", "MODEL_FORMAT", "MODEL_FORMAT_VERSION",
@@ -321,7 +321,7 @@ class PhaseTemplate:
     the wearer's own gait (how far it is from the robot's reference), and conflicts that
     change the torque only at some phases (a hold, a stumble, a tremor) hide in it. Measured
     in docs/anomaly.md. The same idea as the Fig. 12 stand-in score
-    (:class:`exohil.control._simstudy.TemplateScore`), here as input channels of the detector.
+    (:class:`exohil.studies.control.simulated.TemplateScore`), here as input channels of the detector.
 
     Attributes
     ----------
@@ -1145,7 +1145,7 @@ class StreamingScorer:
 
     All buffers are made here: after construction :meth:`push` allocates no arrays (a doubled
     ring buffer keeps the latest window contiguous), and scoring runs the numpy MLP
-    (:class:`exohil.learning._anomaly_vae.NumpyVAE`).
+    (:class:`exohil.learning.anomaly._vae.NumpyVAE`).
 
     Parameters
     ----------

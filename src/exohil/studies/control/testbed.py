@@ -29,7 +29,7 @@ import numpy as np
 
 from exohil.dynamics import Dynamics
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import SensorFrame
+from exohil.interfaces import SensorFrame
 from exohil.units import GRAVITY_M_PER_S2, resolution_rad
 
 
@@ -258,7 +258,7 @@ class SEALegTestbed:
             score_fn=None, seed: int = 0, on_tick=None) -> dict:
         """Closed loop for ``seconds``; returns a log of time-major arrays.
 
-        ``controller`` is an :class:`exohil.runtime.interfaces.Controller` (or None with
+        ``controller`` is an :class:`exohil.interfaces.Controller` (or None with
         ``motors_off``). ``score_fn(controller, t) -> raw score`` is called every 10 ms and
         passed to ``controller.set_score`` (a stand-in for the anomaly detector).
 

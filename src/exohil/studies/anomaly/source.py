@@ -13,19 +13,19 @@ stand-in.
 :class:`SimSource` drives :func:`exohil.sim.session.simulate` in a recording mode
 (``transparent`` or an assistive mode such as ``normative``) on the wearers of a cohort
 :class:`~exohil.data.Dataset`; :class:`SyntheticSource` uses
-:mod:`exohil.learning._anomaly_synth`. :func:`make_source` picks the simulator when it is
+:mod:`exohil.learning.anomaly.synthetic`. :func:`make_source` picks the simulator when it is
 importable (``"auto"``), and every result names its source, so a number measured on the
 stand-in is never mistaken for one measured on the simulator.
 """
 
 from __future__ import annotations
 
-import math
 import zlib
 
 import numpy as np
 
 from exohil.errors import ParameterError
+from exohil.learning.anomaly import oscillator_phase
 
 # benchmark scenario names = the simulator's conflict group names
 SCENARIO_NAMES = ("asynchronisation", "imbalance", "holding")
@@ -34,11 +34,11 @@ SCENARIO_NAMES = ("asynchronisation", "imbalance", "holding")
 class SyntheticSource:
     """Recordings from the synthetic stand-in (not the simulator); wearers by index."""
 
-    name = "synthetic stand-in (exohil.learning._anomaly_synth)"
+    name = "synthetic stand-in (exohil.learning.anomaly.synthetic)"
 
     def __init__(self, n_wearers: int, seed: int = 0, sample_rate_hz: float = 1000.0,
                  wearer_ids=None):
-        from exohil.learning._anomaly_synth import synth_wearer
+        from exohil.learning.anomaly.synthetic import synth_wearer
         self.sample_rate_hz = sample_rate_hz
         self.joints = ("knee_l", "knee_r")
         self.wearer_ids = (list(wearer_ids) if wearer_ids is not None
@@ -49,7 +49,7 @@ class SyntheticSource:
     def recording(self, wearer: int, task: str, *, conflict=None, severity="medium",
                   seconds=30.0, seed=0, mode=None) -> dict:
         """``mode`` is ignored: the stand-in's robot always holds a reference."""
-        from exohil.learning._anomaly_synth import synth_recording
+        from exohil.learning.anomaly.synthetic import synth_recording
         rec = synth_recording(self._wearers[wearer], task, conflict=conflict,
                               severity=severity, seconds=seconds, seed=seed,
                               sample_rate_hz=self.sample_rate_hz)
@@ -68,7 +68,7 @@ class SimSource:
 
     def __init__(self, dataset, joints=("knee_l", "knee_r"), warmup_s: float = 3.0,
                  mode: str = "transparent"):
-        from exohil.sim.session import simulate  # noqa: F401  (fails early if absent)
+        from exohil.studies.session import simulate  # noqa: F401  (fails early if absent)
         check_mode(mode)
         self.mode = mode
         self.dataset = dataset
@@ -84,7 +84,7 @@ class SimSource:
 
     def recording(self, wearer: int, task: str, *, conflict=None, severity="medium",
                   seconds=30.0, seed=0, mode=None) -> dict:
-        from exohil.sim.session import simulate
+        from exohil.studies.session import simulate
         mode = self.mode if mode is None else check_mode(mode)
         log = simulate(self.dataset, self.wearer_ids[wearer], task, mode=mode,
                        conflict=conflict, severity=severity, seconds=seconds + self.warmup_s,
@@ -102,52 +102,6 @@ def check_mode(mode) -> str:
     if mode not in RECORDING_MODES:
         raise ParameterError(f"recording mode must be one of {RECORDING_MODES}, got {mode!r}")
     return mode
-
-
-class EncoderPhase:
-    """The gait phase the robot can observe, one sample at a time (for the control loop).
-
-    The paper derives the phase from the encoders (eq. omega, canonical system); exohil's
-    :class:`~exohil.primitives.AdaptiveOscillator` runs causally on one measured angle (one
-    joint: the two knees are in anti-phase, their circular mean would cancel). It is stepped
-    every ``osc_dt`` (5 ms, the limit its docs give for the paper's gains; the authors' encoder
-    loop ran at 100 Hz) on the latest sample, and between steps the phase advances at the
-    estimated frequency. A non-finite sample is replaced by the previous finite one for the
-    oscillator. This is the phase the anomaly detector is trained on
-    (:func:`oscillator_phase` runs this class over a recording), so a consumer that scores
-    the live stream (the Fig. 12 study, the HIL simulator evaluator) must use it too, not the
-    controller's reference phase.
-    """
-
-    def __init__(self, dt: float, osc_dt: float = 0.005):
-        from exohil.primitives import AdaptiveOscillator
-        if not (0.0 < dt < math.inf and 0.0 < osc_dt < math.inf):
-            raise ParameterError(f"dt and osc_dt must be finite and > 0, got {dt}, {osc_dt}")
-        self.dt = float(dt)
-        self.osc = AdaptiveOscillator(1)
-        self.every = max(1, int(round(osc_dt / dt)))
-        self._h = self.every * self.dt
-        self._buf = np.zeros(1)
-        self._phase, self._omega = 0.0, self.osc.omega0_rad_s
-        self._k = 0
-
-    def push(self, q: float) -> float:
-        """Feed the angle (rad) of this tick; returns the phase (rad) in [0, 2 pi)."""
-        j = self._k % self.every
-        if j == 0:
-            if -math.inf < q < math.inf:
-                self._buf[0] = q
-            self._phase, self._omega = self.osc.step(self._buf, self._h)
-        self._k += 1
-        return (self._phase + self._omega * self.dt * j) % (2.0 * math.pi)
-
-
-def oscillator_phase(q: np.ndarray, dt: float, osc_dt: float = 0.005) -> np.ndarray:
-    """:class:`EncoderPhase` over a recording: ``q`` (n,) rad sampled every ``dt`` s.
-    Returns (n,) in [0, 2 pi)."""
-    tracker = EncoderPhase(dt, osc_dt)
-    q = np.asarray(q, dtype=float)
-    return np.array([tracker.push(float(v)) for v in q], dtype=float)
 
 
 def recording_from_log(log, joints, source: str, *, phase_joint: str = "knee_l",

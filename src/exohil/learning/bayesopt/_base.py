@@ -1,6 +1,6 @@
 """Shared machinery of the ask/tell optimisers: safe bounds, mask, halving, history, state.
 
-Every optimiser of :mod:`exohil.learning.bayesopt` and :mod:`exohil.learning.optimizers`
+Every optimiser of :mod:`exohil.learning.bayesopt` and :mod:`exohil.learning.bayesopt._optimizers`
 searches a flat parameter vector ``x`` (shape ``(n,)``, e.g. DMP weights) near a start vector
 ``x0``:
 
@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from exohil.errors import ParameterError
+
+__all__ = ["STATUSES", "Observation", "AskTellBase", "check_x0_mask", "safe_halfwidth"]
 
 STATUSES = ("ok", "missing", "cut_short", "stopped", "conflict")
 

@@ -95,9 +95,8 @@ from pathlib import Path
 
 import numpy as np
 
-from exohil.data._containers import TASKS
+from exohil.data import TASKS
 from exohil.errors import ParameterError
-from exohil.learning._anomaly_source import check_mode, make_source, recording_seed
 from exohil.learning.anomaly import (
     INPUTS,
     TEMPLATES,
@@ -112,6 +111,7 @@ from exohil.learning.anomaly import (
     window_end_index,
     window_labels,
 )
+from exohil.studies.anomaly.source import check_mode, make_source, recording_seed
 
 SCENARIOS = ("asynchronisation", "imbalance", "holding")
 SEVERITIES = ("low", "medium", "high")
@@ -630,7 +630,7 @@ def _fusion_variants(err, cal_err, y, wid, specs: dict, short=None) -> dict:
 def _machine() -> dict:
     import torch
 
-    from exohil.runtime.machine import machine_info
+    from exohil.machine import machine_info
     return machine_info(torch=torch.__version__, torch_threads=1)
 
 
@@ -771,8 +771,9 @@ def _vae_kwargs(cfg, short: bool = False) -> dict:
     return {**kw, **dict(cfg.extra.get("vae", {}))}
 
 def run_benchmark(config: BenchConfig = QUICK, out_dir=None, progress=None,
-                  dataset=None, model_out=None) -> dict:
-    """Run the benchmark; write figures into ``out_dir`` if given. Returns the JSON dict.
+                  dataset=None, model_out=None, draw=None) -> dict:
+    """Run the benchmark; figures into ``out_dir`` when it and ``draw`` are given (see
+    :mod:`exohil.studies.figures`; :func:`exohil.report.figures.draw`). Returns the JSON dict.
 
     ``model_out``: also save the multimodal ("both") detector trained on the training
     wearers there (the demo uses it downstream instead of training a second one).
@@ -785,7 +786,7 @@ def run_benchmark(config: BenchConfig = QUICK, out_dir=None, progress=None,
         # one BLAS thread: the numbers are per core, and an oversubscribed BLAS on a shared
         # machine made the PCA baseline 100x slower
         with threadpool_limits(limits=1):
-            return _run(config, out_dir, progress, dataset, model_out)
+            return _run(config, out_dir, progress, dataset, model_out, draw)
     finally:
         torch.set_num_threads(torch_threads)
 
@@ -831,7 +832,8 @@ def check_config(cfg: BenchConfig) -> None:
                              "train_mode 'normative', or torque='spring'")
 
 
-def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
+def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None,
+         draw=None) -> dict:
     t_start = time.perf_counter()
     check_config(cfg)
     source = make_source(cfg.source, n_wearers=cfg.n_train + cfg.n_test, seed=cfg.seed,
@@ -1075,9 +1077,10 @@ def _run(cfg: BenchConfig, out_dir, progress, dataset, model_out=None) -> dict:
                     "simulate_test_s": t_sim_test})
 
     figures = []
-    if out_dir is not None:
-        figures = _figures(Path(out_dir), roc, test, dets, names, cfg,
-                           med["both"] if calibrated else None, tpl)
+    if out_dir is not None and draw is not None:
+        figures = draw("anomaly", figure_data(roc, test, dets, names, cfg,
+                                              med["both"] if calibrated else None, tpl),
+                       Path(out_dir))
     timings["total_s"] = time.perf_counter() - t_start
 
     npw = timings["score_window_numpy_us"]["median"]
@@ -1350,35 +1353,21 @@ def _kind_of(rec) -> str | None:
     return rec.get("conflict_kind")
 
 
-def _figures(out: Path, roc, test, dets, names, cfg, med=None, tpl=None) -> list[Path]:
-    """ROC and trace figures; ``med`` ({wearer: median normal score}) calibrates the trace,
-    ``tpl`` ({wearer: PhaseTemplate}) gives the trace wearer's template."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def figure_data(roc, test, dets, names, cfg, med=None, tpl=None) -> dict:
+    """What the ROC and trace figures show (drawn by ``exohil.report.figures_anomaly``).
 
+    ``med`` ({wearer: median normal score}) calibrates the trace, ``tpl`` ({wearer:
+    PhaseTemplate}) gives the trace wearer's template. Returns ``{"scenarios", "names",
+    "roc": {scenario: {inputs: (fpr, tpr)}}, "traces": {scenario: {...}}}``; a trace holds the
+    held-out wearer's walking recording (``time_s``, ``label``, ``tau_spring_knee_l``), the
+    streaming score (``score_t``, ``score``), ``calibrated``, ``threshold`` and ``mode``.
+    """
     from exohil.learning.anomaly import StreamingScorer
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    # Fig. 9 analogue: ROC per scenario, one curve per input
-    scen = [s for s in cfg.scenarios]
-    fig, axes = plt.subplots(1, len(scen), figsize=(4.2 * len(scen), 4), squeeze=False)
-    for ax, sc in zip(axes[0], scen, strict=True):
-        for inputs, style in zip(names, ("-", "--", ":", "-."), strict=True):
-            if (sc, inputs) in roc:
-                fpr, tpr = roc[sc, inputs]
-                a = np.trapezoid(tpr, fpr)
-                ax.plot(fpr, tpr, style, label=f"{inputs} (AUC {a:.2f})")
-        ax.plot([0, 1], [0, 1], color="0.7", lw=0.8)
-        ax.set(title=f"{sc} (medium)", xlabel="false positive rate",
-               ylabel="true positive rate", xlim=(0, 1), ylim=(0, 1.01))
-        ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    p = out / "anomaly_roc.png"
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    paths.append(p)
-    # Figs. 7-8 analogues: streaming score during conflicts (walking, held-out wearer)
+    scen = list(cfg.scenarios)
+    out = {"scenarios": scen, "names": list(names),
+           "roc": {sc: {inp: roc[sc, inp] for inp in names if (sc, inp) in roc}
+                   for sc in scen},
+           "traces": {}}
     for sc in scen:
         trace = test[sc, "medium"][2]
         if trace is None:
@@ -1397,29 +1386,10 @@ def _figures(out: Path, roc, test, dets, names, cfg, med=None, tpl=None) -> list
             if scorer.push(rec["tau_spring"][k], rec["q"][k], rec["phase"][k], th[k]):
                 ts.append(rec["time_s"][k])
                 ss.append(scorer.score * scale)
-        fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-        lab = rec["label"]
-        for a in ax:
-            a.fill_between(rec["time_s"], 0, 1, where=lab, color="tab:red", alpha=0.15,
-                           transform=a.get_xaxis_transform(), label="conflict")
-        ax[0].plot(rec["time_s"], rec["tau_spring"][:, 0], lw=0.7, label="tau_spring knee_l")
-        ax[0].set_ylabel("N*m")
-        ax[0].legend(loc="upper right", fontsize=8)
-        if med is None:
-            ax[1].plot(ts, ss, lw=1.0, label="score s (both)")
-            ax[1].axhline(det.threshold_, color="k", ls="--", lw=0.8, label="normal q99")
-            ax[1].set(xlabel="time (s)", ylabel="s")
-        else:
-            ax[1].plot(ts, ss, lw=1.0, label="s / wearer's normal median (both)")
-            ax[1].axhline(1.0, color="k", ls="--", lw=0.8, label="wearer's normal median")
-            ax[1].set(xlabel="time (s)", ylabel="calibrated s")
-        ax[1].legend(loc="upper right", fontsize=8)
-        mode = cfg.mode if source_is_sim(rec) else "stand-in"
-        ax[0].set_title(f"anomaly score during {sc} (medium), held-out wearer walking "
-                        f"({mode})")
-        fig.tight_layout()
-        p = out / f"anomaly_trace_{sc}.png"
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
-    return paths
+        out["traces"][sc] = {
+            "time_s": rec["time_s"], "label": rec["label"],
+            "tau_spring_knee_l": rec["tau_spring"][:, 0], "score_t": np.asarray(ts),
+            "score": np.asarray(ss), "calibrated": med is not None,
+            "threshold": float(det.threshold_),
+            "mode": cfg.mode if source_is_sim(rec) else "stand-in"}
+    return out

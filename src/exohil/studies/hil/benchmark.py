@@ -19,7 +19,7 @@ fraction that did. Simulated minutes = evaluations * 7 * stride time / 60.
 ``evaluator="simulator"`` (:func:`run_one_simulator`): every run is one continuous closed-loop
 walk of a cohort wearer (``generate_cohort(max(4, n_wearers), 7)``, wearers from the last
 down, the stand-in score) through
-:class:`~exohil.learning._bo_simulator.SimulatorEvaluator`. There is no noise-free cost on the
+:class:`~exohil.studies.hil.simulator.SimulatorEvaluator`. There is no noise-free cost on the
 simulator, so the scores use the *observed* costs: ``best`` is the lowest observed cost of
 any method for the wearer and a run's deployed cost is its best observed cost (a noisier
 criterion than the surrogate's; a lucky low observation sets the band for everybody).
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.runtime.machine import machine_info
+from exohil.machine import machine_info
 
 METHODS = ("exohil", "authors_bayes_opt", "cmaes", "random")
 #: Extra entries (not among the issue's four names): HILBayesOpt variants.
@@ -75,13 +75,13 @@ def run_one(item: dict) -> dict:
 
     torch.set_num_threads(1)
     _limit_blas_threads()
-    from exohil.learning._bo_surrogate import (
+    from exohil.learning.bayesopt import make_optimizer
+    from exohil.studies.hil.surrogate import (
         SurrogateEvaluator,
         make_dmp,
         make_wearers,
         sampled_gait_weights,
     )
-    from exohil.learning.optimizers import make_optimizer
 
     wearer = make_wearers(item["n_wearers"], item["wearer_seed"])[item["wearer_index"]]
     dmp = make_dmp()
@@ -124,10 +124,9 @@ def run_one_simulator(item: dict) -> dict:
     torch.set_num_threads(1)
     _limit_blas_threads()
     from exohil.data.cohort import generate_cohort
-    from exohil.learning._bo_simulator import SimulatorEvaluator
-    from exohil.learning._bo_surrogate import make_dmp, sampled_gait_weights
-    from exohil.learning.hil_cost import hil_cost
-    from exohil.learning.optimizers import make_optimizer
+    from exohil.learning.bayesopt import hil_cost, make_optimizer
+    from exohil.studies.hil.simulator import SimulatorEvaluator
+    from exohil.studies.hil.surrogate import make_dmp, sampled_gait_weights
 
     ds = generate_cohort(max(SIM_COHORT_SIZE, int(item["n_wearers"])),
                          int(item["wearer_seed"]), trials_per_task=2, cycles_per_trial=5)
@@ -266,8 +265,8 @@ def run_hil_benchmark(*, quick: bool = False, backend: str = "local", n_jobs: in
     if anomaly_model is not None:
         raise ParameterError("an anomaly model is only used by the simulator evaluator. "
                              "Fix: add --evaluator simulator")
-    from exohil.learning._bo_surrogate import SurrogateParams, make_wearers
     from exohil.runtime.parallel import map_tasks
+    from exohil.studies.hil.surrogate import SurrogateParams, make_wearers
 
     methods = tuple(METHODS + tuple(EXTRA_METHODS) if methods is None else methods)
     for m in methods:
@@ -289,7 +288,7 @@ def run_hil_benchmark(*, quick: bool = False, backend: str = "local", n_jobs: in
     summary = summarise(runs, methods)
     summary.update({
         "benchmark": "hil", "evaluator": "surrogate",
-        "evaluator_note": "exohil.learning._bo_surrogate: DMP-decoded knee profile vs the "
+        "evaluator_note": "exohil.studies.hil.surrogate: DMP-decoded knee profile vs the "
                           "wearer's noisy intent through an impedance/lag model, anomaly "
                           "score stand-in from the impedance torque (not the simulator)",
         "n_wearers": n_wearers, "seeds": list(seeds), "n_evals": n_evals,
@@ -339,7 +338,7 @@ def _run_sim_benchmark(*, quick, backend, n_jobs, methods, n_wearers, seeds, min
     sim_min = float(np.mean([len(r["observed"]) * r["eval_time_s"] for r in runs])) / 60.0
     summary.update({
         "benchmark": "hil", "evaluator": "simulator",
-        "evaluator_note": "exohil.learning._bo_simulator: 1 kHz closed loop (exohil.sim, "
+        "evaluator_note": "exohil.studies.hil.simulator: 1 kHz closed loop (exohil.sim, "
                           "variable impedance controller, optimised mode, sensor noise), "
                           f"{'VAE' if anomaly_model is not None else 'stand-in'} anomaly "
                           "score; costs are observed (noisy) J_HIL",
@@ -353,28 +352,3 @@ def _run_sim_benchmark(*, quick, backend, n_jobs, methods, n_wearers, seeds, min
         "machine": machine_info(),
     })
     return summary, runs
-
-
-def plot_convergence(runs: list[dict], summary: dict, path) -> None:
-    """Median over runs of deployed cost / best cost vs evaluation, one line per method."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    best = {w: v["best_cost"] for w, v in summary["wearers"].items()}
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for m in summary["methods"]:
-        rs = [r for r in runs if r["method"] == m]
-        if not rs:
-            continue
-        curves = np.array([np.asarray(r["true_deployed"]) / best[r["wearer"]] for r in rs])
-        ax.plot(np.arange(1, curves.shape[1] + 1), np.median(curves, axis=0), label=m)
-    ax.axhline(1.0 + BAND, color="k", ls="--", lw=0.8, label="5 % band")
-    ax.set_xlabel("evaluation (7 strides each)")
-    ax.set_ylabel("deployed cost / best found (median)")
-    ax.set_yscale("log")
-    ax.set_title(f"HIL benchmark ({summary['evaluator']} evaluator)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

@@ -9,7 +9,7 @@ Metrics (issue 5), on the actuated joints (the knees by default), first 2 s skip
   estimates (see :func:`exohil.sim.simulate`, ``control_model``);
 - transparency: RMS of the simulator's ``tau_e`` (the wearer's impedance torque, the
   deviation from its intent) and of the cuff torque ``tau_int``, motors off over
-  transparent mode (:class:`~exohil.sim.baseline_control.TransparentController`).
+  transparent mode (:class:`~exohil.control._baseline.TransparentController`).
 """
 
 from __future__ import annotations
@@ -20,8 +20,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from exohil.control._params import ControllerParams
-from exohil.control._weighting import calibrate_score_scaling
+from exohil.control import ControllerParams, calibrate_score_scaling
 
 
 def _rms(x) -> float:
@@ -53,7 +52,7 @@ def transparent_variant(name: str | None) -> tuple[dict | None, dict]:
     fallback)``. Names: :data:`exohil.sim.session.TRANSPARENT_VARIANTS` (``"kalman"``, the
     default; ``"difference"``, the earlier law)."""
     from exohil.errors import ParameterError
-    from exohil.sim.session import TRANSPARENT_VARIANTS
+    from exohil.studies.session import TRANSPARENT_VARIANTS
     if name is None:
         return None, {}
     if name not in TRANSPARENT_VARIANTS:
@@ -76,7 +75,7 @@ def transparency(dataset, wearer=0, *, seconds: float = 30.0, seed: int = 0,
     on the actuated joints (N*m) and the ratios motors-off / transparent. ``sea``
     (``SEAParams``) overrides ``B``; ``transparent`` names the law
     (:func:`transparent_variant`, default the simulator's)."""
-    from exohil.sim import simulate
+    from exohil.studies.session import simulate
     out = {}
     sea = _sea(B) if sea is None else sea
     opts, _ = transparent_variant(transparent)
@@ -98,7 +97,7 @@ def closed_loop(dataset, wearer=0, *, mode: str = "normative", seconds: float = 
                 control_model: str = "exo", sea=None, **kw) -> dict:
     """One closed-loop run; returns the issue-5 metrics of :func:`exohil.sim.simulate`.
     ``sea`` (``SEAParams``) overrides ``B``."""
-    from exohil.sim import simulate
+    from exohil.studies.session import simulate
     sea = _sea(B) if sea is None else sea
     log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
                    control_params=params, control_model=control_model, **kw)
@@ -165,7 +164,7 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
     """What the wearer feels after a fault: normative walking, one NaN knee-angle reading at
     ``fault_at_s`` (a real invalid frame: the safety layer latches ``invalid`` and falls back
     to transparent mode for the rest of the run), against the same walk with the motors off
-    and with the simulator's :class:`~exohil.sim.baseline_control.TransparentController`.
+    and with the simulator's :class:`~exohil.control._baseline.TransparentController`.
 
     RMS of the cuff torque ``tau_int`` on the actuated joints from ``fault_at_s + settle_s``
     to the end (N*m), the share of those ticks at the torque limit, the command's RMS and
@@ -176,7 +175,7 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
     :func:`exohil.sim.simulate` (e.g. ``sea``).
     """
     from exohil.errors import ParameterError
-    from exohil.sim import simulate
+    from exohil.studies.session import simulate
     if not (0.0 < fault_at_s and fault_at_s + settle_s < seconds):
         raise ParameterError(f"need 0 < fault_at_s and fault_at_s + settle_s < seconds, got "
                              f"{fault_at_s}, {settle_s}, {seconds}")
@@ -315,7 +314,7 @@ class DetectorScore:
     phase every tick, returns the new raw score when one is emitted (NaN windows are passed
     on: the controller maps NaN to the floor of ``w``). The phase is the one the detector was
     trained on: the adaptive oscillator on the measured ``phase_joint`` angle
-    (:class:`exohil.learning._anomaly_source.EncoderPhase`), not the controller's reference
+    (:class:`exohil.learning.anomaly.EncoderPhase`), not the controller's reference
     phase (which is phase-locked to the detected heel strikes and is a different signal).
 
     No score is returned before the first window that lies wholly after ``warmup_s``
@@ -330,8 +329,7 @@ class DetectorScore:
     def __init__(self, detector, joints, dt: float = 1e-3, phase_joint: str = "knee_l",
                  warmup_s: float = 3.0):
         from exohil.errors import ParameterError
-        from exohil.learning._anomaly_source import EncoderPhase
-        from exohil.learning.anomaly import StreamingScorer
+        from exohil.learning.anomaly import EncoderPhase, StreamingScorer
         if not (math.isfinite(warmup_s) and warmup_s >= 0):
             raise ParameterError(f"DetectorScore needs warmup_s >= 0, got {warmup_s}")
         self.scorer = StreamingScorer(detector, dt, joints=tuple(joints))
@@ -354,10 +352,10 @@ class DetectorScore:
 class StandInScoreSim:
     """Stand-in anomaly score when no trained detector is given: every 10 ms, the mean over
     the last 20 calls of ``||tau_hat(t) - tau_hat(t - T)||^2`` (T = the stride), as
-    :class:`exohil.control._study.StandInScore` on the testbed."""
+    :class:`exohil.studies.control.testbed_study.StandInScore` on the testbed."""
 
     def __init__(self, period_s: float, n: int, dt: float = 1e-3):
-        from exohil.control._study import StandInScore
+        from exohil.studies.control.testbed_study import StandInScore
         self.inner = StandInScore(period_s, n)
         self.every = max(1, int(round(0.01 / dt)))
         self.k = 0
@@ -441,8 +439,8 @@ def calibrated_to_wearer(detector, dataset, wearer, seconds: float, *, seed: int
     import copy
 
     from exohil.errors import ParameterError
-    from exohil.learning._anomaly_source import recording_from_log
-    from exohil.sim import simulate
+    from exohil.studies.anomaly.source import recording_from_log
+    from exohil.studies.session import simulate
     if detector is None:
         raise ParameterError("wearer calibration needs a trained detector (--anomaly-model)")
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
@@ -477,7 +475,7 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     not changed. None: the detector as loaded (the training wearers' pooled template, raw
     score).
 
-    Returns a dict for :func:`exohil.control._figure.plot_impedance_figure`: ``t``,
+    Returns a dict for :func:`exohil.report.figures_impedance.plot_impedance_figure`: ``t``,
     ``score_cal``, ``w``, ``z`` (N, n_actuated: ``qd - qd_r`` of eq. vectorz from the true
     state), ``hold`` (onset, end), ``z_labels``, ``calibration``, ``stand_in``, and
     ``residual`` (N, n_actuated: ``w C_d z`` in N*m, the issue's impedance residual) and
@@ -485,7 +483,7 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     :func:`_hold_segments`, ``z`` and the residual in N*m and in % of RMS(tau_e)).
     """
     from exohil.dynamics import SEAParams
-    from exohil.sim import simulate
+    from exohil.studies.session import simulate
     sea = SEAParams()
     p0 = simulator_params(sea, params)
 
@@ -570,9 +568,9 @@ def sim_hold_at_weight(dataset, w: float, wearer=0, *, seconds: float = 16.0,
     the hold, the mean ``w`` while held, saturated ticks and faults. ``sea`` and
     ``sensor_params`` change the actuator and the sensors of both runs (``params`` is
     taken as given: derive it for them first, e.g. with :func:`simulator_params`)."""
-    from exohil.control._weighting import WeightParams
+    from exohil.control import WeightParams
     from exohil.errors import ParameterError
-    from exohil.sim import simulate
+    from exohil.studies.session import simulate
     p = simulator_params(sea, params)
     wp: WeightParams = p.weight
     if not (isinstance(w, (int, float)) and math.isfinite(w) and 0 < w <= wp.w_nominal):

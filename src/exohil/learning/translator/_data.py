@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from exohil.data._containers import DISCRETE_TASKS, RHYTHMIC_TASKS, TASKS, Dataset
+from exohil.data import DISCRETE_TASKS, RHYTHMIC_TASKS, TASKS, Dataset
 from exohil.errors import DataError, ParameterError
 
 DEFAULT_JOINTS: tuple[str, ...] = ("hip_l", "knee_l")

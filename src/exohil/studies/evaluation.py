@@ -68,13 +68,14 @@ import numpy as np
 
 from exohil.data import JOINTS, check_task, is_rhythmic
 from exohil.errors import DataError, ParameterError
-from exohil.runtime.interfaces import Controller
+from exohil.interfaces import Controller
 
 __all__ = ["EVAL_MODES", "COMBINED_TASK", "AssistReference", "normative_reference",
            "reference_from_weights", "as_reference", "combined_squat_sit_to_stand_reference",
            "effort_metrics", "power_metrics", "run_closed_loop", "evaluate_modes",
            "evaluate_combined", "evaluate_tasks", "summarise_log", "default_skip_s",
-           "controller_cycle", "finding", "fell_back"]
+           "controller_cycle", "finding", "fell_back", "caption_modes", "mode_results",
+           "MODE_LABELS", "TASK_TITLES"]
 
 EVAL_MODES: tuple[str, ...] = ("transparent", "normative", "optimised", "noexo")
 #: Name of the combined task of the paper's Fig. 16 (g)-(i).
@@ -140,7 +141,7 @@ class AssistReference:
             q = self.q.copy()
             q[-1] = q[0]  # close the cycle exactly (the fit refuses gaps above 5 deg)
             return dmp.fit(q).get_weights()
-        from exohil.primitives._discrete import DiscreteDMP
+        from exohil.primitives import DiscreteDMP
         dmp = DiscreteDMP(len(self.joints), n_kernels=n_kernels or 15)
         dmp.fit(np.linspace(0.0, 1.0, self.q.shape[0]), self.q)
         return dmp.params_vector()
@@ -243,7 +244,7 @@ def reference_from_weights(task: str, weights, *, joints: Sequence[str] = ("hip_
         dmp = primitives.RhythmicDMP(nj, n_kernels=W.shape[1])
         q = dmp.trajectory(n_points, W=W)
         return AssistReference(task, joints, q, source or "rhythmic_dmp")
-    from exohil.primitives._discrete import DiscreteDMP
+    from exohil.primitives import DiscreteDMP
     v = v.ravel()
     jd = v.size // nj - 2
     if jd < 2 or nj * (jd + 2) != v.size:
@@ -594,8 +595,8 @@ def run_closed_loop(dataset, wearer, task: str, *, mode: str = "transparent",
     ``heel_strike`` (N, 2); ``nan_commands``; ``fault`` (int); ``simulator_metrics``; ``mode``;
     ``task``; ``wearer_id``.
     """
-    from exohil.sim import VirtualWearer
-    from exohil.sim import session as _session
+    from exohil.sim import VirtualWearer, build_plant
+    from exohil.studies import session as _session
 
     check_task(task)
     if mode not in EVAL_MODES and mode != "fixed_impedance":
@@ -605,7 +606,7 @@ def run_closed_loop(dataset, wearer, task: str, *, mode: str = "transparent",
     if mode != "noexo":
         from exohil.control import ControllerParams
         vw = VirtualWearer(dataset, wearer, task, seed=0)
-        plant, dyn, wearer_dyn, sea = _session.build_plant(vw, exo=True)
+        plant, dyn, wearer_dyn, sea = build_plant(vw, exo=True)
         cyc, period = None, 1.0
         if mode != "transparent":
             if reference is None:
@@ -929,3 +930,51 @@ def evaluate_tasks(dataset, wearer, *, references: Mapping[str, Mapping] | None 
     refs = dict(references or {})
     return {t: evaluate_modes(dataset, wearer, t, references=refs.get(t), **kwargs)
             for t in tasks}
+
+
+MODE_LABELS = {"transparent": "Transparent", "normative": "Normative",
+               "optimised": "Optimised", "noexo": "W/O exo"}
+TASK_TITLES = {"walking": "Walking", "stair_ascent": "Stair ascent",
+               "stair_descent": "Stair descent", "squat": "Squat",
+               "sit_to_stand": "Sit-to-stand", "squat_sit_to_stand": "Squat + sit-to-stand"}
+
+def mode_results(results) -> dict:
+    """``{task: evaluate_modes result}`` from one result or such a mapping (checked)."""
+    if isinstance(results, Mapping) and "modes" in results and "task" in results:
+        return {results["task"]: results}
+    if not isinstance(results, Mapping) or not results:
+        raise ParameterError("plot_modes needs an evaluate_modes result or a non-empty "
+                             "mapping task -> result")
+    for t, r in results.items():
+        if not (isinstance(r, Mapping) and "modes" in r):
+            raise ParameterError(f"results[{t!r}] is not an evaluate_modes result")
+    return dict(results)
+
+
+def caption_modes(results, *, figure: str = "Fig. 14") -> str:
+    """The figure's caption: what is shown, and that the wearers are a virtual cohort."""
+    res = mode_results(results)
+    tasks = ", ".join(TASK_TITLES.get(t, t) for t in res)
+    r0 = next(iter(res.values()))
+    n = {t: {m: r["modes"][m]["n_strides"] for m in r["modes"]} for t, r in res.items()}
+    n_txt = "; ".join(f"{TASK_TITLES.get(t, t)}: " + ", ".join(
+        f"{MODE_LABELS.get(m, m)} {k}" for m, k in d.items()) for t, d in n.items())
+    combined = (" Squat + sit-to-stand: the two were simulated as two sessions and their "
+                "repetitions pooled (the paper joins them with a 1 s pause)."
+                if "squat_sit_to_stand" in res else "")
+    faulted = [f"{TASK_TITLES.get(t, t)} {MODE_LABELS.get(m, m)}" for t, r in res.items()
+               for m, row in r["modes"].items() if fell_back(m, row)]
+    fault_txt = (" Hatched bars: the controller latched a safety fault and ran in transparent "
+                 f"mode for the rest of the session ({', '.join(faulted)})." if faulted else "")
+    return (f"Analogue of the paper's {figure}: effort and assistance by mode ({tasks}). "
+            "(a) flexor-like effort, RMS per stride of the positive (flexion) part of the "
+            "wearer's active knee torque - the stand-in for the paper's tibialis-anterior EMG; "
+            "(b) extensor-like effort, RMS of the negative (extension) part - the stand-in for "
+            "quadriceps-femoris EMG; (c) the exo's mean transferred power per step "
+            "(sum over the knee SEAs of tau_o * qd; positive = the exo does work on the leg). "
+            "Bars: mean over strides (or repetitions), whiskers: +/- 1 SD. "
+            f"Wearer {r0['wearer_id']}, {r0['seconds']:g} s simulated per mode, seed "
+            f"{r0['seed']}. The wearers are a VIRTUAL cohort built on group-level reference "
+            "data (Bovi et al. 2011 adult gait), simulated with the exohil plant and wearer "
+            "model - not recordings of people, and effort is a torque, not EMG. "
+            f"Strides per mode: {n_txt}.{combined}{fault_txt}")

@@ -22,7 +22,7 @@ HIL evaluation in the paper (section VIII-D):
 - **anomaly stand-in**: ``s = mean_i ((K_d (q_di - q_i) + C_d (dq_di - dq_i)) / tau_ref)^2``,
   growing with the interaction torque that impedance produces (the VAE's score grows with
   atypical interaction torque).
-- **cost**: :func:`exohil.learning.hil_cost.hil_cost` over strides 1-6 of every 7 (the paper
+- **cost**: :func:`exohil.learning.bayesopt._cost.hil_cost` over strides 1-6 of every 7 (the paper
   updates the profile every 7th heel strike; the 7th stride is the optimiser's), so one
   evaluation costs ``7 * stride_time_s`` of simulated walking.
 
@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.learning.hil_cost import check_lambda, hil_cost
+from exohil.learning.bayesopt import check_lambda, hil_cost
 from exohil.units import RAD_PER_DEG
 
 N_POINTS = 101
@@ -80,7 +80,7 @@ class SurrogateWearer:
     stride_time_s: float
 
 
-def _periodic(curve: np.ndarray) -> np.ndarray:
+def periodic(curve: np.ndarray) -> np.ndarray:
     """Remove the end gap of a 0..100 % cycle linearly so that sample 0 == sample 100."""
     gap = curve[-1] - curve[0]
     return curve - gap * np.linspace(0.0, 1.0, curve.size)
@@ -99,7 +99,7 @@ def population_knee_cycle() -> tuple[np.ndarray, np.ndarray]:
     from exohil.data.reference import load_bovi
 
     mean_deg, sd_deg = load_bovi().angle_deg("walking", "knee")
-    return _periodic(np.asarray(mean_deg)) * RAD_PER_DEG, np.asarray(sd_deg) * RAD_PER_DEG
+    return periodic(np.asarray(mean_deg)) * RAD_PER_DEG, np.asarray(sd_deg) * RAD_PER_DEG
 
 
 def two_knees(left: np.ndarray) -> np.ndarray:
@@ -121,7 +121,7 @@ def make_wearers(n: int, seed: int) -> list[SurrogateWearer]:
             dev += rng.normal(0, 0.5 / k) * np.cos(k * phase + rng.uniform(0, 2 * np.pi))
         left = (centre + amp * (mean - centre) + rng.normal(0, 2.5) * RAD_PER_DEG
                 + 0.8 * sd * dev)
-        left = _shift(_periodic(left), rng.normal(0, 0.02))
+        left = _shift(periodic(left), rng.normal(0, 0.02))
         right = _shift(left, 0.5) * rng.normal(1.0, 0.03)
         q_h = np.stack([left, right], axis=1)
         stride = float(np.clip(rng.normal(1.10, 0.095), 0.85, 1.4))

@@ -2,7 +2,7 @@
 
 These are baselines to run the simulator before (and to compare with) the paper's variable
 impedance controller in :mod:`exohil.control`. Both implement
-:class:`exohil.runtime.interfaces.Controller`: they see :class:`SensorFrame` readings only,
+:class:`exohil.interfaces.Controller`: they see :class:`SensorFrame` readings only,
 take ``dt``, preallocate in ``__init__``/``reset`` and write into ``out``.
 
 Transparent mode (zero commanded impedance)
@@ -53,7 +53,7 @@ import math
 import numpy as np
 
 from exohil.errors import ParameterError
-from exohil.runtime.interfaces import Controller, SensorFrame
+from exohil.interfaces import Controller, SensorFrame
 
 __all__ = ["TransparentController", "JointPD", "ZeroTorque", "constant_jerk_gains",
            "constant_jerk_process_noise", "constant_jerk_transition", "ACCEL_ESTIMATORS"]

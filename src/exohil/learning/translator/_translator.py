@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from exohil.errors import DataError, FormatError, ModelMismatchError, ParameterError
-from exohil.learning._translator_baselines import check_xy
+from exohil.learning.translator._baselines import check_xy
 
 FORMAT = "exohil-translator"
 FORMAT_VERSION = 1
@@ -447,7 +447,7 @@ def save_translators(path, models: Mapping[str, TaskTranslator],
     """
     import torch
 
-    from exohil.data._storage import atomic_path
+    from exohil.storage import atomic_path
     obj = {"format": FORMAT, "format_version": FORMAT_VERSION,
            "meta": {str(k): v for k, v in dict(meta or {}).items()},
            "models": {str(k): m._state() for k, m in models.items()}}
@@ -516,8 +516,8 @@ def train_translators(dataset, n_kernels: int = 20, n_discrete_kernels: int = 15
     ``dataset`` is a :class:`exohil.data.Dataset` or an already encoded dataset.
     Returns ``{target_task: fitted translator}``.
     """
-    from exohil.data._containers import RHYTHMIC_TASKS
-    from exohil.learning._translator_data import (
+    from exohil.data import RHYTHMIC_TASKS
+    from exohil.learning.translator._data import (
         DEFAULT_JOINTS,
         SOURCE_TASK,
         TARGET_TASKS,
@@ -564,15 +564,15 @@ def translate_walking(models: Mapping[str, TaskTranslator], W_walk,
     -------
     dict task -> (params (d_out,), trajectory (n_points, n_joints) rad)
         Rhythmic targets over one normalised cycle, discrete ones over the normalised
-        movement (``DmpCodec`` of :mod:`exohil.learning._translator_data`).
+        movement (``DmpCodec`` of :mod:`exohil.learning.translator._data`).
 
     Raises
     ------
     ModelMismatchError
         A model without layout, or ``W_walk`` of another J.
     """
-    from exohil.data._containers import RHYTHMIC_TASKS
-    from exohil.learning._translator_data import DmpCodec
+    from exohil.data import RHYTHMIC_TASKS
+    from exohil.learning.translator._data import DmpCodec
     w = np.asarray(W_walk, dtype=np.float64).reshape(1, -1)
     out = {}
     for task, m in models.items():

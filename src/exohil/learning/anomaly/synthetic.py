@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from exohil.data._containers import TASKS
+from exohil.data import TASKS
+
+__all__ = ["SCENARIOS", "SEVERITIES", "synth_wearer", "synth_recording"]
 
 SCENARIOS = ("asynchronisation", "imbalance", "holding")
 SEVERITIES = ("low", "medium", "high")

@@ -28,17 +28,22 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from exohil.data._containers import DISCRETE_TASKS, RHYTHMIC_TASKS, TASKS
+from exohil.data import DISCRETE_TASKS, RHYTHMIC_TASKS, TASKS
 from exohil.errors import DataError, ParameterError
-from exohil.learning._translator_baselines import make_baseline
-from exohil.learning._translator_data import SOURCE_TASK, TARGET_TASKS, EncodedDataset
-from exohil.learning.translator import TaskTranslator, TranslatorLayout
-from exohil.runtime.machine import machine_info
+from exohil.learning.translator import (
+    SOURCE_TASK,
+    TARGET_TASKS,
+    EncodedDataset,
+    TaskTranslator,
+    TranslatorLayout,
+    make_baseline,
+)
+from exohil.machine import machine_info
 from exohil.runtime.parallel import map_tasks
 
 MODELS: tuple[str, ...] = ("ridge", "knn", "gpr", "xgboost", "gboost", "svm", "nn", "mean")
@@ -46,7 +51,7 @@ DISCRETE_INPUT_KERNELS = 20
 
 __all__ = ["DISCRETE_INPUT_KERNELS", "FoldJob", "MODELS", "TranslationProblem",
            "TranslatorBenchmark", "benchmark_dataset", "count_jobs", "make_model",
-           "make_problems", "run_benchmark", "run_fold", "save_figure", "tables_text"]
+           "make_problems", "run_benchmark", "run_fold", "tables_text"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -370,57 +375,6 @@ def tables_text(bench: TranslatorBenchmark) -> str:
     return "\n".join(lines)
 
 
-def save_figure(bench: TranslatorBenchmark, path, model: str = "nn",
-                kernels: Mapping[str, int] | None = None, joint: str | None = None) -> None:
-    """Fig. 10 analogue: per task, true mean +/- SD (red) vs predicted mean +/- SD (black).
-
-    ``kernels`` maps task -> J to plot (default J = 20 for rhythmic tasks, J_d = 15 for
-    discrete ones, else the first encoded). ``joint`` defaults to ``knee_l`` (the actuated
-    joint) when encoded. Bands: SD over wearers (true) and over held-out predictions.
-    """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from exohil.data._storage import atomic_path
-
-    tasks = [t for t in TARGET_TASKS if t in bench.traj]
-    if not tasks:
-        raise ParameterError("nothing to plot")
-    joints = list(bench.joints)
-    if joint is None:
-        joint = "knee_l" if "knee_l" in joints else (joints[-1] if joints else None)
-    ji = joints.index(joint) if joint in joints else 0
-    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5), squeeze=False)
-    default = {t: (20 if t in RHYTHMIC_TASKS else 15) for t in tasks}
-    default.update(dict(kernels or {}))
-    for ax, task in zip(axes.ravel(), tasks, strict=False):
-        js = sorted(bench.traj[task])
-        j = default[task] if default[task] in js else js[0]
-        true = np.degrees(bench.true_traj[task][:, :, ji])
-        pred = np.degrees(bench.traj[task][j][model][:, :, ji])
-        x = np.linspace(0, 100, true.shape[1])
-        for arr, color, label in ((true, "tab:red", "true"),
-                                  (pred, "black", f"{model} (LOWO)")):
-            mu, sd = arr.mean(0), arr.std(0)
-            ax.plot(x, mu, color=color, lw=1.8, label=label)
-            ax.fill_between(x, mu - sd, mu + sd, color=color, alpha=0.2, lw=0)
-        r = bench.rmse_deg[task][j][model]
-        ax.set_title(f"{task.replace('_', ' ')} ({'J' if task in RHYTHMIC_TASKS else 'J_d'}"
-                     f"={j}): RMSE {np.mean(r):.2f} deg")
-        ax.set_xlabel("% cycle" if task in RHYTHMIC_TASKS else "% movement")
-        ax.set_ylabel(f"{joint} flexion (deg)")
-        ax.legend(fontsize=8)
-    for ax in axes.ravel()[len(tasks):]:
-        ax.axis("off")
-    fig.suptitle("Task translation, leave-one-wearer-out (virtual cohort unless stated)",
-                 fontsize=10)
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
-
-
 def summary_finite(bench: TranslatorBenchmark) -> bool:
     """True when every RMSE is finite (sanity check for callers)."""
     return all(math.isfinite(float(x)) for bj in bench.rmse_deg.values()
@@ -439,7 +393,7 @@ def benchmark_dataset(dataset, kernels: Sequence[int] = (15, 20, 25),
 
     Walking is encoded at every J of ``kernels`` and at ``discrete_input_kernels``.
     """
-    from exohil.learning._translator_data import DEFAULT_JOINTS, encode_dataset
+    from exohil.learning.translator import DEFAULT_JOINTS, encode_dataset
     tasks = tuple(tasks)
     need_rhythmic = any(t in RHYTHMIC_TASKS for t in tasks)
     need_discrete = any(t in DISCRETE_TASKS for t in tasks)

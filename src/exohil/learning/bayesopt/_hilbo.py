@@ -49,9 +49,9 @@ from pathlib import Path
 
 import numpy as np
 
-from exohil.data._storage import atomic_write_text
 from exohil.errors import ParameterError, StateFileError
-from exohil.learning._bo_base import STATUSES, AskTellBase, Observation
+from exohil.learning.bayesopt._base import STATUSES, AskTellBase, Observation
+from exohil.storage import atomic_write_text
 
 __all__ = ["HILBayesOpt", "STATE_FORMAT", "STATE_VERSION"]
 
@@ -85,7 +85,7 @@ class HILBayesOpt(AskTellBase):
     raw_samples : int
         Quasi-random candidates from which the ``n_restarts`` starts are chosen.
     bound_floor, halve_rate, min_fraction
-        See :class:`exohil.learning._bo_base.AskTellBase`.
+        See :class:`exohil.learning.bayesopt._base.AskTellBase`.
     lengthscale : {"isotropic", "ard"}
         One RBF length scale (the paper) or one per free weight.
     """

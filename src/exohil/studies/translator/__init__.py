@@ -1,0 +1,1 @@
+"""The task translator's leave-one-wearer-out benchmark (:mod:`.benchmark`)."""
