@@ -1,12 +1,17 @@
-"""Small helpers shared by several test files (imported as ``_helpers``: pytest puts the
-tests directory on ``sys.path``)."""
+"""Small helpers shared by several test files (``from tests._helpers import ...``)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from exohil.studies.control.testbed import gait_cycle
 from exohil.interfaces import SensorFrame
+from exohil.studies.control.testbed import gait_cycle
+
+#: the checkout, and ``../shared`` beside it (absent on a user's machine)
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
 
 
 def push_stream(scorer, tau, q, ph):
@@ -67,9 +72,9 @@ def run_transparent_laws(base_kw=None, params_kw=None, n_ticks: int = 1500):
     Returns the two command series (n_ticks - 301, n) after the 0.2 s start-up ramp and the
     SEA's torque limit (N*m)."""
     from exohil.control import ControllerParams, build_controller
-    from exohil.studies.control.testbed import TwoLinkLeg
-    from exohil.dynamics import SEAParams
     from exohil.control._baseline import TransparentController
+    from exohil.dynamics import SEAParams
+    from exohil.studies.control.testbed import TwoLinkLeg
     dyn = TwoLinkLeg(legs=2)
     n = dyn.n
     sea = SEAParams()
