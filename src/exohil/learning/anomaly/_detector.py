@@ -34,10 +34,10 @@ Windows that contain NaN/inf get a NaN score and ``valid = False``; a stream sho
 window yields no score. The equations of the network (re-parameterisation, L_VAE with its KL
 term) live in :mod:`exohil.learning.anomaly._vae`.
 
-Departures from the paper (also in docs/anomaly.md): the paper does not give the window length,
-the network size or the sampling of the window; exohil uses 1 s windows decimated to 50 Hz, an
-MLP 128-16-128, a KL weight of 0.1 (the paper: 1) and reports s as a *mean* rather than a sum
-of squared errors.
+Departures from the paper (also in docs/decisions/index.md): the paper does not give the
+window length, the network size or the sampling of the window; exohil uses 1 s windows
+decimated to 50 Hz, an MLP 128-16-128, a KL weight of 0.1 (the paper: 1) and reports s as a
+*mean* rather than a sum of squared errors.
 """
 
 from __future__ import annotations
@@ -79,10 +79,10 @@ TEMPLATE_STD_FLOOR_RAD = 0.01
 _TWO_PI = 2.0 * math.pi
 _SAVED_PARAMS = ("hidden", "latent", "epochs", "batch_size", "lr", "beta", "seed",
                  "validation_fraction", "channel_weighting", "score_pool_s")
-#: Saved parameters that older model files lack, with the value they had then.
+#: Saved parameters that format-1 model files lack, with the value a format-1 model uses.
 _PARAM_DEFAULTS_V1 = {"score_pool_s": None}
 MODEL_FORMAT = "exohil-anomaly-vae"
-#: 2: ``score_pool_s`` (format 1 files are read, with the plain window MSE they were made with)
+#: 2 adds ``score_pool_s``; format-1 files are read and score with the plain window MSE
 MODEL_FORMAT_VERSION = 2
 _READABLE_FORMAT_VERSIONS = (1, 2)
 QUANTILE_LEVELS: tuple[float, ...] = (0.5, 0.9, 0.95, 0.99, 0.999)
@@ -117,9 +117,9 @@ class WindowSpec:
     inputs : {"both", "torque", "encoder"}
     torque : {"spring", "dob", "spring+dob"}
         Source of the torque channels: the spring deflection torque ``tau_spring_<joint>``
-        (default, the only one before this option existed: model files without it read as
-        "spring"), the disturbance-observer estimate ``tau_hat_<joint>`` of an impedance
-        controller, or both (spring channels first).
+        (default; a model file without this field reads as "spring"), the
+        disturbance-observer estimate ``tau_hat_<joint>`` of an impedance controller, or both
+        (spring channels first).
     template : {"none", "torque", "torque+angle"}
         ``"none"`` (default; the paper's raw windows): the channels are the raw signals.
         ``"torque"``: every torque channel is replaced by its phase-normalised deviation from
@@ -278,8 +278,8 @@ class WindowSpec:
     def from_dict(cls, d: dict) -> WindowSpec:
         d = dict(d)
         d["joints"] = tuple(d["joints"])
-        d.setdefault("torque", "spring")          # files written before the option existed
-        d.setdefault("template", "none")          # (idem)
+        d.setdefault("torque", "spring")          # model files without these fields
+        d.setdefault("template", "none")
         d.setdefault("template_bins", 50)
         return cls(**d)
 
@@ -320,8 +320,9 @@ class PhaseTemplate:
     VAE the raw torque and angle; a torque window of an assisted wearer is then dominated by
     the wearer's own gait (how far it is from the robot's reference), and conflicts that
     change the torque only at some phases (a hold, a stumble, a tremor) hide in it. Measured
-    in docs/anomaly.md. The same idea as the Fig. 12 stand-in score
-    (:class:`exohil.studies.control.simulated.TemplateScore`), here as input channels of the detector.
+    by ``exohil anomaly benchmark`` (docs/results/anomaly.md). The same idea as the Fig. 12
+    stand-in score (:class:`exohil.studies.control.simulated.TemplateScore`), here as input
+    channels of the detector.
 
     Attributes
     ----------
@@ -768,7 +769,7 @@ class VAEDetector(_WindowDetector):
         Adam training; ``beta`` weights the KL term. eq. (L_VAE) has weight 1; the default 0.1
         is a departure: on min-max normalised windows, weight 1 equals a Gaussian decoder of
         variance 0.5, far above the data's noise, and over-smooths the reconstruction (on the
-        simulator it lowered the held-out AUC, see docs/anomaly.md).
+        simulator it lowers the held-out AUC, see docs/decisions/index.md).
     seed : int
         Seeds torch (initialisation, batches, eps) and the validation split.
     validation_fraction : float
@@ -790,7 +791,8 @@ class VAEDetector(_WindowDetector):
         inside the window (every start, one block apart). A departure from eq. (s) for
         conflicts shorter than the window: a 0.3 s stumble fills a third of a 1 s window,
         and the window mean dilutes its error by three (chosen on validation, see
-        docs/anomaly.md). Stored in the model file; the streaming scorer applies it too.
+        docs/decisions/index.md). Stored in the model file; the streaming scorer applies it
+        too.
 
     Fitted attributes
     -----------------
@@ -974,7 +976,7 @@ class VAEDetector(_WindowDetector):
                 arrays = {k: z[k] for k in z.files}
         except (OSError, ValueError, EOFError) as exc:
             raise FormatError(f"not a readable anomaly model ({exc})", path=path,
-                              fix="re-create it with `exohil train anomaly`") from exc
+                              fix="re-create it with `exohil anomaly train`") from exc
         if "meta" not in arrays:
             raise FormatError("not an exohil anomaly model (no meta)", path=path)
         try:
@@ -1022,7 +1024,7 @@ class VAEDetector(_WindowDetector):
         det._inv_range_ = 1.0 / np.where(r > 1e-12, r, 1.0)
         det.n_features_in_ = spec.n_inputs
         try:
-            det.score_scale_ = float(meta.get("score_scale", 1.0))   # absent in older files
+            det.score_scale_ = float(meta.get("score_scale", 1.0))   # missing field: 1.0
         except (TypeError, ValueError):
             raise FormatError("anomaly model has an invalid score_scale", path=path) from None
         if not (math.isfinite(det.score_scale_) and det.score_scale_ > 0):

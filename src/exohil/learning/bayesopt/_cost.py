@@ -1,12 +1,12 @@
 """The human-in-the-loop cost J_HIL (paper eq. cost_function).
 
-Units (a deliberate departure from the authors' code, see ``docs/hil.md``): exohil evaluates
-the tracking term in **radians** (SI inside), so it is in rad^2, and the anomaly term in the
-unit of the anomaly score ``s`` (dimensionless reconstruction error of the VAE). The authors'
-ROS node uses degrees and ``100 * s^2`` with their lambda = 0.5; the relative weight of the two
-terms therefore differs by a constant factor ((180/pi)^2 on the tracking term): a lambda tuned
-for the authors' cost is not the same lambda here. We keep SI because lambda then has the same
-meaning for every consumer of the cost, and the trade-off is explored by the lambda sweep
+Units (a deliberate departure from the authors' code, see ``docs/decisions/index.md``): exohil
+evaluates the tracking term in **radians** (SI inside), so it is in rad^2, and the anomaly term
+in the unit of the anomaly score ``s`` (dimensionless reconstruction error of the VAE). The
+authors' ROS node uses degrees and ``100 * s^2`` with their lambda = 0.5; the relative weight of
+the two terms therefore differs by a constant factor ((180/pi)^2 on the tracking term): a lambda
+tuned for the authors' cost is not the same lambda here. We keep SI because lambda then has the
+same meaning for every consumer of the cost, and the trade-off is explored by the lambda sweep
 anyway. :func:`authors_cost` gives the authors' variant for comparisons.
 
 NaN handling: a sample whose desired or measured angle (any active joint) or anomaly score is

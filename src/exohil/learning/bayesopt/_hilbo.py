@@ -13,9 +13,10 @@ Model (eq. W_new and the GP above it). A Gaussian process with zero mean and an 
 (``ScaleKernel(RBFKernel)``, by default one length scale for all weights as the paper's
 k(x, x'), with BoTorch's dimension-scaled log-normal length-scale prior) and a fitted Gaussian
 noise level (the cost of one stride is noisy). ``lengthscale="ard"`` gives one length scale
-per weight; on the HIL surrogate benchmark (30 free weights, ~30 evaluations) it was clearly
-worse than the isotropic kernel (it has 30 hyper-parameters to learn from 30 points), see
-docs/hil.md. Departures, written down here and in ``docs/hil.md``:
+per weight; on the HIL surrogate benchmark (30 free weights, ~30 evaluations) it is worse
+than the isotropic kernel (it has 30 hyper-parameters to learn from 30 points; method
+``exohil_ard`` of ``exohil hil benchmark``, docs/results/hil.md). Departures, written down
+here and in docs/decisions/index.md:
 
 - inputs are normalised to the unit cube of the *safe* box (fixed for the whole run, so old
   observations keep their place when the box is halved) and the cost is standardised
@@ -157,7 +158,8 @@ class HILBayesOpt(AskTellBase):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 # maxiter bounds the wall time of one proposal (< 1 s at 40 dims x 200
-                # observations); the fit is warm-started from the previous one.
+                # observations, benchmarks/bench_bayesopt.py); the fit is warm-started
+                # from the previous one.
                 fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": maxiter}})
             self.last_fit_ok_ = True
         except Exception:  # noqa: BLE001 - keep the default hyper-parameters, still usable
@@ -339,8 +341,9 @@ def _make_lcb(model, upsilon: float):
     Equal to ``botorch.acquisition.UpperConfidenceBound(model, beta=upsilon**2)`` up to the
     affine output standardisation (which does not move the argmax), but evaluated from a
     cached Cholesky factor of the training covariance: the GP posterior through GPyTorch costs
-    about 5 ms per call, this about 0.3 ms, which is what keeps one proposal at 40 dimensions
-    and 200 observations under 1 s. ``tests/test_bayesopt.py`` checks it against BoTorch.
+    more per call than this, which is what keeps one proposal at 40 dimensions and 200
+    observations under 1 s (``python benchmarks/bench_bayesopt.py``).
+    ``tests/learning/bayesopt/test_bayesopt.py`` checks it against BoTorch.
 
     .. math:: \alpha(u) = \tilde\mu(u) + \upsilon\,\tilde\sigma(u), \quad
               \tilde\mu = k_*^T (K + \sigma_n^2 I)^{-1} \tilde y, \quad

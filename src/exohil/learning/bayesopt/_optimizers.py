@@ -17,7 +17,8 @@ compares search strategies and nothing else.
   of its generation (CMA-ES only ranks, so this is "worst rank", never a learnt number).
 - :class:`RandomSearch`: uniform in the safe box.
 
-:func:`make_optimizer` builds any of them, or :class:`~exohil.learning.bayesopt.HILBayesOpt`, by name.
+:func:`make_optimizer` builds any of them, or :class:`~exohil.learning.bayesopt.HILBayesOpt`,
+by name.
 """
 
 from __future__ import annotations
@@ -40,8 +41,10 @@ class AuthorsBayesOpt(AskTellBase):
     ``n_random`` (random points after ``x0``, authors: 5), ``kappa`` (UCB weight),
     ``acq_random`` and ``acq_starts`` (random points and L-BFGS-B starts of the acquisition
     maximisation; package defaults 10 000 and 10). bayes_opt's L-BFGS-B uses finite-difference
-    gradients of the scikit-learn GP, so at 30 dimensions one proposal takes 10-60 s here;
-    ``exohil benchmark hil --quick`` therefore runs it with ``acq_starts=1`` (and says so).
+    gradients of the scikit-learn GP, so one proposal costs many times one of
+    :class:`~exohil.learning.bayesopt.HILBayesOpt` (``python benchmarks/bench_bayesopt.py
+    --dim 30 --obs 31``); ``exohil hil benchmark --authors-starts`` sets ``acq_starts`` and
+    writes it to the benchmark JSON.
     """
 
     name = "authors_bayes_opt"

@@ -483,10 +483,10 @@ def load_translators(path, n_kernels: int | None = None,
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as exc:
         raise FormatError(f"not a readable translator file ({type(exc).__name__}: "
                           f"{str(exc).splitlines()[0][:200]})", path=path,
-                          fix="train one with `exohil train translator`") from None
+                          fix="train one with `exohil translator train`") from None
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
         raise FormatError("not an exohil translator file", path=path,
-                          fix="train one with `exohil train translator`")
+                          fix="train one with `exohil translator train`")
     if obj.get("format_version") != FORMAT_VERSION:
         raise FormatError(f"translator file format version {obj.get('format_version')!r}, "
                           f"this exohil reads version {FORMAT_VERSION}", path=path,
