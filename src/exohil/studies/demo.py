@@ -5,8 +5,8 @@ the ones that finished):
 
 1. ``cohort``      virtual cohort (training wearers + one new wearer held out), stats vs Bovi,
                    Fig. 6-like figure
-2. ``anomaly``     transparent-mode recordings with labelled conflicts -> VAE detector, AUC
-                   ablation on held-out wearers (Figs. 7-9)
+2. ``anomaly``     assisted (normative-mode) recordings with labelled conflicts -> VAE
+                   detector, AUC ablation on held-out wearers (Figs. 7-9)
 3. ``translator``  DMP encoding + task translator, leave-one-wearer-out vs baselines
                    (Tables II-III, Fig. 10)
 4. ``impedance``   variable impedance under a holding conflict (Fig. 12)
@@ -134,7 +134,7 @@ def _stage_impedance(ctx: Pipeline) -> dict:
     det = load_detector(ctx.out / "models" / "anomaly.npz")
     # a deliberate hold (30 % of the wearer's peak knee moment): the paper's participant
     # held the robot on purpose; a medium hold (15 %) is not separated by the VAE from normal
-    # walking well enough to calibrate w on (docs/control.md, Fig. 12)
+    # walking well enough to calibrate w on (docs/results/control.md, Fig. 12)
     log = sim_holding_run(cohort, 0, seconds=12.0 if cfg.quick else 20.0, seed=cfg.seed,
                           detector=det, severity="high")
     fig = ctx.out / "figures" / "fig12_impedance.png"
@@ -152,7 +152,7 @@ def _stage_impedance(ctx: Pipeline) -> dict:
             "w_min_hold": float(w[hold].min()) if hold.any() else None,
             "z_rms_normal": float(np.sqrt(np.mean(z[normal] ** 2))) if normal.any() else None,
             "z_rms_hold": float(np.sqrt(np.mean(z[hold] ** 2))) if hold.any() else None,
-            # the issue's impedance residual w C_d z (N*m; % of RMS tau_e in the segment):
+            # the impedance residual w C_d z (N*m; % of RMS tau_e in the segment):
             # z is it over the admittance w C_d, so z grows when w falls at the same error
             **{f"residual_nm_rms_{k}": v["residual_rms_nm"]
                for k, v in log.get("segments", {}).items()},
@@ -245,7 +245,7 @@ def _stage_hil(ctx: Pipeline) -> dict:
         minutes = cfg.hil_minutes if lam == cfg.hil_lambda else sweep_minutes
         # the 1 kHz closed loop of the simulator under the variable impedance controller,
         # with the trained VAE's score in J_HIL (the optimiser comparison below uses the
-        # faster surrogate evaluator: docs/hil.md)
+        # faster surrogate evaluator: docs/guide/hil.md)
         runs[lam] = run_personalize(cohort=ctx.out / "cohort_all.h5", wearer=new_idx,
                                     lam=lam, minutes=minutes, out=d, seed=cfg.seed,
                                     translator=ctx.out / "models" / "translator.pt",
@@ -255,10 +255,10 @@ def _stage_hil(ctx: Pipeline) -> dict:
     mcap = _replay_mcap(ctx, main)
     fig13 = ctx.out / "figures" / "fig13_lambda_sweep.png"
     maybe_draw(ctx.draw, "lambda_sweep", [runs[k] for k in LAMBDA_SWEEP], fig13)
-    if cfg.quick:  # a taste of the comparison; `exohil benchmark hil` is the real one
+    if cfg.quick:  # a taste of the comparison; `exohil hil benchmark` is the real one
         bench, _raw = run_hil_benchmark(quick=True, n_wearers=2, seeds=(0,), minutes=2.0,
                                         methods=("exohil", "cmaes", "random"))
-    else:  # the four methods of issue 8 on the quick budget (the 14-minute one: docs/hil.md)
+    else:  # the four methods on the quick budget (the 14-minute one: docs/results/hil.md)
         bench, _raw = run_hil_benchmark(quick=True, methods=METHODS)
     sweep = [{"lambda": k, "best_cost": r["best_cost"], "n_evaluations": r["n_evaluations"],
               "best_profile": r["best_profile"]} for k, r in runs.items()]
@@ -285,7 +285,7 @@ def _stage_hil(ctx: Pipeline) -> dict:
                                "final cost (median)", "s per proposal (median)"],
                     "rows": rows,
                     "caption": f"Optimisers on held-out wearers ({bench.get('evaluator')} "
-                               f"evaluator; command: exohil benchmark hil --quick --json)"}],
+                               f"evaluator; command: exohil hil benchmark --quick --json)"}],
         "paragraphs": [f"New wearer {main['wearer']} (not in the training cohort), lambda = "
                        f"{cfg.hil_lambda}: J_HIL from {main['start_cost']:.3g} to "
                        f"{main['best_cost']:.3g} in {main['n_evaluations']} evaluations "

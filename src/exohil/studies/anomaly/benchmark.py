@@ -5,8 +5,9 @@ Protocol
 - Recording modes (``BenchConfig.train_mode`` for the training recordings, ``.mode`` for the
   test and calibration recordings): ``"normative"`` (default: the robot assists along the
   dataset's mean cycle, what the controller's w(s) and the HIL cost see in use) or
-  ``"transparent"`` (the protocol before; ``--mode transparent --train-mode transparent
-  --calibration none`` reproduces it).
+  ``"transparent"`` (the robot follows the wearer; with ``mode = train_mode =
+  "transparent"`` and ``calibration="none"`` the protocol records unassisted walking and
+  scores raw).
 - Train: normal recordings of the *training* wearers over all five tasks.
 - Test: *held-out* wearers walking, with one labelled conflict episode per recording,
   for the scenarios asynchronisation, imbalance and holding (the simulator's conflict
@@ -36,9 +37,9 @@ Protocol
   through that phase, not as channels), "torque" the interaction torque alone (raw torque
   windows: no phase, no template), "encoder" the angle and phase channels alone, and
   "both_channels" the paper's channel layout (torque deviations, angles, phase) with the
-  template, which was "both" until the seventh session. ``ablation="channels"``
-  (``--ablation channels``) restores the earlier ablation, whose "torque" model used the
-  encoder phase through its template. Two baselines on the same windows
+  template. ``ablation="channels"``: the detectors are the channel subsets of that layout
+  instead ("both" is then the paper's layout), so with a template the "torque" model uses
+  the encoder phase through its template. Two baselines on the same windows
   (PCA reconstruction error, isolation forest); ``variants.residual_weighted``: the same VAEs
   scored with per-channel residual weights (``channel_weighting="residual"``);
   ``variants.uncalibrated`` / ``variants.wearer_calibrated``: raw scores / scores divided by
@@ -50,21 +51,21 @@ Protocol
   with replacement, their windows pooled: :func:`wearer_bootstrap_auc`);
   ``auc_difference``: "both" minus each other detector on the same resamples (the paper's
   multimodal claim), with its interval and the share of resamples where it is <= 0.
-- Calibrated-fusion variants (medium severity, also in :func:`run_validation`; fourth
-  round, none is the default): ``variants.log_z`` scores each window by :func:`log_z`
-  against its wearer's calibration windows (a log-normal model: the normal median *and*
-  spread); ``variants.modality_fusion_{max,poe}`` splits the reconstruction error of the VAE
-  with both modalities as channels ("both_channels"; "both" with ``ablation="channels"``)
-  into its torque and encoder channels, calibrates each part by :func:`log_z` and fuses
-  them (:func:`fuse_z`: max, or product of experts = sum of log tail probabilities);
-  ``variants.late_fusion_{max,poe}`` does the same with the torque-only and encoder-only
-  VAEs. With ``BenchConfig.short_window_s`` (``--short-window-s``): a second VAE per input
-  on short windows, each long window scored by the max of the short windows inside it
-  (:func:`max_over_short`), ``variants.short_only`` and ``variants.multiscale_{max,poe}``
-  (the long and the short z fused). The fusion variants use the unweighted channel errors.
-- ``BenchConfig.n_test`` (``--held-out N``): more held-out wearers as a second view; the
-  cohort is generated with ``n_train + n_test`` wearers, which is a different draw (the
-  generator's draws depend on the cohort size), training wearers included.
+- Calibrated-fusion variants (medium severity, also in :func:`run_validation`; evaluation
+  variants, none is the default): ``variants.log_z`` scores each window by :func:`log_z` against
+  its wearer's calibration windows (a log-normal model: the normal median *and* spread);
+  ``variants.modality_fusion_{max,poe}`` splits the reconstruction error of the VAE with both
+  modalities as channels ("both_channels"; "both" with ``ablation="channels"``) into its torque
+  and encoder channels, calibrates each part by :func:`log_z` and fuses them (:func:`fuse_z`:
+  max, or product of experts = sum of log tail probabilities);
+  ``variants.late_fusion_{max,poe}`` does the same with the torque-only and encoder-only VAEs.
+  With ``BenchConfig.short_window_s``: a second VAE per input on short windows, each long window
+  scored by the max of the short windows inside it (:func:`max_over_short`),
+  ``variants.short_only`` and ``variants.multiscale_{max,poe}`` (the long and the short z
+  fused). The fusion variants use the unweighted channel errors.
+- ``BenchConfig.n_test``: more held-out wearers as a second view; the cohort is generated with
+  ``n_train + n_test`` wearers, which is a different draw (the generator's draws depend on the
+  cohort size), training wearers included.
 - Timings: one window scored by the streaming path (numpy MLP) against the same network in
   torch (the baseline), one ``push`` of the streaming scorer, training time.
 
@@ -130,10 +131,10 @@ __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "F
            "window_summary_features", "feature_z_scores", "ABLATIONS", "detector_specs"]
 
 
-#: Default of ``BenchConfig.score_pool_s`` and of ``exohil train anomaly --score-pool-s``:
-#: one 20 ms block at the default 50 Hz feature rate, i.e. the score is the largest
-#: per-block reconstruction error in the window (chosen on validation over 1-50 blocks,
-#: docs/anomaly.md "Fifth round"); None = the window's mean squared error, eq. (s).
+#: Default of ``BenchConfig.score_pool_s`` and of :func:`train_anomaly_model`: one 20 ms
+#: block at the default 50 Hz feature rate, i.e. the score is the largest per-block
+#: reconstruction error in the window (chosen with :func:`run_validation` over 1-50 blocks,
+#: docs/decisions/index.md); None = the window's mean squared error, eq. (s).
 SCORE_POOL_S: float | None = 0.02
 
 
@@ -172,9 +173,9 @@ class BenchConfig:
     #: resamples of the wearer-level bootstrap of the headline AUCs (``auc_ci95``,
     #: ``auc_difference``; :func:`wearer_bootstrap_auc`)
     n_boot: int = 2000
-    #: what the detectors are (:func:`detector_specs`): "modalities" (default since the
-    #: seventh session: each uses exactly the modalities its name says) or "channels" (the
-    #: channel subsets of the paper's layout, the ablation of the earlier rounds)
+    #: what the detectors are (:func:`detector_specs`): "modalities" (default: each uses
+    #: exactly the modalities its name says) or "channels" (the channel subsets of the
+    #: paper's layout)
     ablation: str = "modalities"
     #: --validate only: also fit *supervised* classifiers (labels of the other folds, an
     #: oracle) on the same windows: gradient boosting on summary features and a small CNN
@@ -183,8 +184,8 @@ class BenchConfig:
     extra: dict = field(default_factory=dict)
 
 
-# Sizes set when the simulator ran at about 6x real time on one core (16-19x now): --quick
-# stays well under a minute and the full run under ten (measured numbers in docs/anomaly.md).
+# Sizes: the quick run stays well under a minute and the full run under ten minutes (the
+# timings of a run are in its JSON, docs/results/anomaly.md).
 QUICK = BenchConfig(n_train=3, n_test=1, seconds_train=5.0, seconds_test=10.0, epochs=30,
                     warmup_s=2.0, iforest_trees=50, timing_reps=500)
 FULL = BenchConfig()
@@ -230,12 +231,11 @@ def windows_of(rec: dict, spec: WindowSpec, template=None):
 
 
 def detector_specs(spec_both: WindowSpec, ablation: str = "modalities") -> dict:
-    """The benchmark's VAE detectors by name, each with its layout (docs/anomaly.md,
-    "Seventh round: the ablation by modality").
+    """The benchmark's VAE detectors by name, each with its layout (docs/guide/anomaly.md).
 
     ``spec_both``: the paper's channel layout (torque, angle and phase channels; the torque
-    channels as template deviations when it has a template). ``ablation="channels"`` (the
-    earlier rounds): "both" / "torque" / "encoder" are its channel subsets; with a template
+    channels as template deviations when it has a template). ``ablation="channels"``:
+    "both" / "torque" / "encoder" are its channel subsets; with a template
     the "torque" model then still uses the encoders, through the phase that indexes the
     template (:attr:`WindowSpec.modalities`), so it is not a single-modality detector.
     ``"modalities"`` (default): every detector uses exactly the modalities its name says.
@@ -244,7 +244,7 @@ def detector_specs(spec_both: WindowSpec, ablation: str = "modalities") -> dict:
     raw phase channels' reconstruction error is anti-informative for imbalance); "torque" =
     the raw torque windows (no phase, no template: the interaction torque alone); "encoder"
     = the angle and phase channels; "both_channels" = ``spec_both`` itself (the paper's
-    channels with the template, the "both" of the earlier rounds). Without a template the
+    channels with the template, "both" of the channels ablation). Without a template the
     two ablations are the same three detectors (the paper's layout and its subsets).
     """
     if ablation not in ABLATIONS:
@@ -522,8 +522,9 @@ def log_z(scores, normal_scores) -> np.ndarray:
     the median (the default calibration, :meth:`VAEDetector.calibrate_wearer`) it also
     divides by the wearer's normal spread, so the z of two modalities (or two window
     lengths) are on one scale and can be fused (:func:`fuse_z`). Not in the paper (an
-    evaluation variant, docs/anomaly.md). ``scores`` (n,) > 0 or NaN; ``normal_scores`` (m,),
-    at least 2 finite and positive. Returns (n,), NaN where ``scores`` is NaN.
+    evaluation variant, docs/results/anomaly.md). ``scores`` (n,) > 0 or NaN;
+    ``normal_scores`` (m,), at least 2 finite and positive. Returns (n,), NaN where
+    ``scores`` is NaN.
     """
     c = np.asarray(normal_scores, dtype=np.float64)
     c = c[np.isfinite(c) & (c > 0)]
@@ -669,8 +670,8 @@ def train_anomaly_model(dataset, *, inputs: str = "both", window_s: float = 1.0,
     """Train the conflict detector on normal recordings of a cohort.
 
     Every wearer of ``dataset`` (or the ids in ``wearers``) is simulated in ``mode``
-    ("normative", the default since the assisted protocol: the normal data the controller
-    sees in use; or "transparent", the issue's original protocol) for ``seconds`` per task
+    ("normative", the default: the normal data the controller sees in use; or
+    "transparent": the robot follows the wearer) for ``seconds`` per task
     over all five tasks. ``torque``: the torque channels (:data:`TORQUE_SOURCES`; "dob" needs
     an impedance mode). ``template``: phase-template deviation channels (:data:`TEMPLATES`;
     the model then carries the population template of the cohort's walking, to be replaced
@@ -784,7 +785,7 @@ def run_benchmark(config: BenchConfig = QUICK, out_dir=None, progress=None,
     torch.set_num_threads(1)
     try:
         # one BLAS thread: the numbers are per core, and an oversubscribed BLAS on a shared
-        # machine made the PCA baseline 100x slower
+        # machine slows the PCA baseline many times over
         with threadpool_limits(limits=1):
             return _run(config, out_dir, progress, dataset, model_out, draw)
     finally:

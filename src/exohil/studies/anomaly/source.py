@@ -10,7 +10,7 @@ A *recording* is a dict of per-sample arrays (time-major)::
 impedance modes (``normative``, ``optimised``, ...); None in transparent mode and for the
 stand-in.
 
-:class:`SimSource` drives :func:`exohil.sim.session.simulate` in a recording mode
+:class:`SimSource` drives :func:`exohil.studies.session.simulate` in a recording mode
 (``transparent`` or an assistive mode such as ``normative``) on the wearers of a cohort
 :class:`~exohil.data.Dataset`; :class:`SyntheticSource` uses
 :mod:`exohil.learning.anomaly.synthetic`. :func:`make_source` picks the simulator when it is
@@ -62,7 +62,7 @@ class SimSource:
     """Recordings of cohort wearers from :mod:`exohil.sim` in a recording ``mode``.
 
     ``mode``: ``"transparent"`` (the robot follows the wearer) or an assistive impedance mode
-    of :func:`exohil.sim.session.simulate` (``"normative"``: the robot tracks the dataset's
+    of :func:`exohil.studies.session.simulate` (``"normative"``: the robot tracks the dataset's
     mean cycle); :meth:`recording` may override it per call.
     """
 

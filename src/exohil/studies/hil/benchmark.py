@@ -1,4 +1,4 @@
-"""The HIL optimisation benchmark behind ``exohil benchmark hil`` (issue 8).
+"""The HIL optimisation benchmark behind ``exohil hil benchmark``.
 
 Every (held-out wearer, seed, method) run is one task for
 :func:`exohil.runtime.parallel.map_tasks` (local processes or Ray, same numbers). A run starts
@@ -39,7 +39,7 @@ from exohil.errors import ParameterError
 from exohil.machine import machine_info
 
 METHODS = ("exohil", "authors_bayes_opt", "cmaes", "random")
-#: Extra entries (not among the issue's four names): HILBayesOpt variants.
+#: Extra entries (beyond the four compared methods): HILBayesOpt variants.
 EXTRA_METHODS = {"exohil_upsilon_0.5": ("exohil", {"upsilon": 0.5}),
                  "exohil_ard": ("exohil", {"lengthscale": "ard"})}
 BAND = 0.05
@@ -113,7 +113,7 @@ def run_one(item: dict) -> dict:
 
 
 #: the simulator benchmark's cohort: generate_cohort(max(4, n_wearers), 7); wearers are taken
-#: from the last one down (W003 first: the "new" wearer of the default personalize session)
+#: from the last one down (W003 first: the "new" wearer of the default ``exohil hil run``)
 SIM_COHORT_SIZE = 4
 
 
@@ -194,7 +194,8 @@ def _median_iqr(v) -> dict:
 
 
 def summarise(runs: list[dict], methods) -> dict:
-    """The benchmark JSON (``methods`` block of issue 8 plus per-wearer details)."""
+    """The benchmark JSON: a ``methods`` block (per method: evaluations and minutes to the
+    5 % band, reached fraction, final cost, proposal times) plus per-wearer details."""
     best = {}
     for r in runs:
         b = min(r["true_eval"]) if r["true_eval"] else math.inf

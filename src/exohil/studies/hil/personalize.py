@@ -147,7 +147,7 @@ def run_personalize(*, cohort=None, wearer: int = 0, lam: float = 0.5, minutes: 
                     optimizer_kw: dict | None = None, translator=None, progress=None,
                     evaluator: str = "surrogate", anomaly_model=None,
                     evaluator_kw: dict | None = None, recheck: int = 0) -> dict:
-    """``exohil personalize``: one session for one wearer and lambda; returns the result.
+    """``exohil hil run``: one session for one wearer and lambda; returns the result.
 
     ``evaluator="surrogate"``: ``cohort`` None uses the surrogate held-out wearers
     (:func:`make_wearers`, seed 2024). ``evaluator="simulator"``: the closed loop

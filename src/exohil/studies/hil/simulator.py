@@ -4,7 +4,7 @@ Used by :class:`exohil.runtime.hil_session.HILSession` with ``evaluator="simulat
 result carries ``"evaluator": "simulator"``). One :class:`SimulatorEvaluator` owns **one
 continuous simulation** of the wearer walking on the treadmill (``exohil.sim.make_backend``:
 plant + SEAs + wearer, sensor noise on) under the variable impedance controller in
-``optimised`` mode (``exohil.sim.session.controller_for``, i.e. the simulator's own
+``optimised`` mode (``exohil.studies.session.controller_for``, i.e. the simulator's own
 construction: exo-links model for the observer, knees actuated, ``ControllerParams.simulator()``
 gains). The wearer's state is continuous across evaluations: a new profile is not a new
 simulation, it is swapped into the running reference at the next phase wrap of the
@@ -34,15 +34,15 @@ and returns the samples of the window at 1 kHz:
   ``"conflict"`` if the simulator's conflict label is on in the window (an oracle: the paper's
   operator stops the evaluation), or, with a detector and ``score_conflict=True``, if more
   than half of its scores in the window exceed the detector's ``threshold_`` (off by default:
-  a VAE trained on transparent-mode walking flagged *every* optimised-mode window of a
-  held-out wearer, measured, see docs/hil.md).
+  a VAE trained on transparent-mode walking flags *every* optimised-mode window of a
+  held-out wearer, see docs/decisions/index.md).
 
 Departures, written down: the score is *not* fed to the controller's w(s) (the impedance stays
 at its nominal weight; w(s) needs a per-detector calibration, :func:`calibrate_score_scaling`,
 that this evaluator does not do); the start vector comes from the wearer's recorded mean
-cycle (:func:`exohil.runtime.hil_session.wearer_from_dataset`), not from 25 s of transparent
-walking in the simulator; holding conflicts cannot be injected (``make_backend`` does not
-apply them).
+cycle (:func:`exohil.studies.hil.personalize.wearer_from_dataset`), not from 25 s of
+transparent walking in the simulator; holding conflicts cannot be injected (``make_backend``
+does not apply them).
 """
 
 from __future__ import annotations
@@ -192,7 +192,7 @@ class SimulatorEvaluator:
     seconds : float
         Length of the wearer's precomputed walk (the session cannot run longer).
     noise : bool
-        Sensor noise and latency (on by default, as the issue asks).
+        Sensor noise and latency (on by default).
     conflict, severity
         Optional conflict injected into the walk (not ``holding``).
     score_conflict : bool
@@ -266,7 +266,7 @@ class SimulatorEvaluator:
             # walk the wearer's own cycle before the first evaluation, unmeasured, so the
             # phase tracker has locked and the scorer holds full windows (the anomaly
             # benchmark drops the first 3 s of every recording for the same reason); without
-            # it the first evaluation (the start profile) scored the lock-in transient
+            # it the first evaluation (the start profile) would score the lock-in transient
             n = max(1, math.ceil(warmup_s / self.wearer.stride_time_s))
             self.walk(np.repeat(self.wearer.q_h[None], n, axis=0), record=False)
 

@@ -1,7 +1,8 @@
 """A documented *surrogate* HIL evaluation: the cost of a knee weight vector for a wearer.
 
-Used by the HIL benchmark (``exohil benchmark hil``) while the closed-loop simulator is not
-available, and labelled ``"evaluator": "surrogate"`` wherever its numbers appear. It is not
+The default evaluator of the HIL benchmark (``exohil hil benchmark``; the closed-loop
+simulator is :mod:`exohil.studies.hil.simulator`), labelled ``"evaluator": "surrogate"``
+wherever its numbers appear. It is not
 the simulator: no rigid-body dynamics, no SEA, no VAE. What it keeps is the structure of one
 HIL evaluation in the paper (section VIII-D):
 

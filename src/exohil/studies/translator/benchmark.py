@@ -229,7 +229,7 @@ class TranslatorBenchmark:
         return out
 
     def to_json(self, wall_time_s: float | None = None) -> dict:
-        """The ``--json`` object of ``exohil benchmark translator``."""
+        """The ``--json`` object of ``exohil translator benchmark``."""
         summ = self.summary()
         cases = []
         for task, by_j in summ.items():
