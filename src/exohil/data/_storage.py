@@ -9,7 +9,7 @@ Layout of a dataset file (``format = "exohil-dataset"``, ``format_version = 1``)
         angles_rad          (n_steps, n_joints) float64
         events/<name>       (n_events,) float64, times in s
 
-HDF5 was chosen over parquet/npz because it holds ragged trials with attributes in one file,
+HDF5 rather than parquet/npz, because it holds ragged trials with attributes in one file,
 is read by MATLAB, Julia and every Python stack, and needs no extra dependency (h5py).
 Writes are reproducible: no timestamps are stored, so the same dataset gives the same bytes.
 """

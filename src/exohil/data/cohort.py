@@ -5,7 +5,7 @@ adult mean +/- SD curves (walking, stair ascent, stair descent) and around the s
 sit-to-stand templates of :mod:`exohil.data.reference`; a wearer's deviations from the mean are
 smooth in time and tied across tasks by a few wearer-level latent factors through a map
 grounded in biomechanics. The generative model, its parameters and its sources are written out
-in ``docs/cohort.md``; the numbers live in :class:`CohortParams`.
+in ``docs/guide/cohort.md``; the numbers live in :class:`CohortParams`.
 
 Generative model (one wearer w, task T, joint j in {hip, knee}, cycle/movement phase p in %)::
 
@@ -52,7 +52,7 @@ _N_HARMONICS = 4
 class CohortParams:
     """Parameters of the generative model (degrees where named ``_deg``, % of cycle ``_pct``).
 
-    Defaults and their sources are listed in ``docs/cohort.md``.
+    Defaults and their sources are listed in ``docs/guide/cohort.md``.
     """
 
     # Attributes, from the paper's Table I (10 participants: 7 M, 3 F).
@@ -189,7 +189,7 @@ def _periodic_grad(m: np.ndarray) -> np.ndarray:
 def loadings(ref: TaskReference, params: CohortParams = CohortParams()) -> dict[str, np.ndarray]:
     """Loading curves of the factors :data:`FACTORS` on (hip, knee), degrees per SD.
 
-    Returns ``factor -> array (101, 2)``. The map (sources and reasons in ``docs/cohort.md``):
+    Returns ``factor -> array (101, 2)``. The map (sources and reasons in ``docs/guide/cohort.md``):
 
     - ``knee_flexion``: a constant knee offset in every task (with a smaller hip share);
     - ``hip_flexion``: a constant hip offset in every task (anterior pelvic tilt);

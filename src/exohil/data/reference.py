@@ -15,7 +15,7 @@ walking speeds XS, S, M, L). Converted once by ``tools/convert_bovi.py`` into th
 
 Squat and sit-to-stand: parametric templates (:func:`squat_sts_templates`) whose key numbers
 (peak angles, their SD, phase timing) are **approximate values within the ranges reported by**
-the studies cited there. They are not digitised curves; see ``docs/cohort.md``.
+the studies cited there. They are not digitised curves; see ``docs/guide/cohort.md``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Compare a dataset (virtual cohort or imported recordings) with the reference curves.
 
-Definition (issue 2). For each task, joint (hip, knee) and % cycle sample p:
+Definition. For each task, joint (hip, knee) and % cycle sample p:
 
 - a wearer's curve is the mean of all its cycles (both legs pooled) of that task, in degrees;
 - the **cohort mean** is the mean of the wearer curves, the **cohort SD** their SD (ddof=1) --
@@ -13,7 +13,7 @@ Definition (issue 2). For each task, joint (hip, knee) and % cycle sample p:
 stair ascent, stair descent) x (hip, knee) x 101 samples; the squat and sit-to-stand templates
 are reported separately as ``match_fraction_templates``. Both compare against the references
 as published (Bovi's curves unmodified), so the late-swing periodic closure the generator
-applies to the stair cycles (see ``docs/cohort.md``) shows up as non-matching samples.
+applies to the stair cycles (see ``docs/guide/cohort.md``) shows up as non-matching samples.
 """
 
 from __future__ import annotations

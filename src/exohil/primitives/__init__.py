@@ -3,7 +3,8 @@
 The paper's trajectory encoding (Chen et al., section VI): the *output system* (rhythmic DMP,
 :class:`RhythmicDMP`), the discrete DMP f_d (:class:`DiscreteDMP`), batch and recursive least
 squares (:func:`least_squares`, :class:`RecursiveLeastSquares`, :func:`fit_rls`) and the
-*canonical system* (:class:`AdaptiveOscillator`). See docs/primitives.md.
+*canonical system* (:class:`AdaptiveOscillator`). See docs/reference/equations.md and
+docs/decisions/index.md.
 """
 
 from exohil.primitives._checks import (

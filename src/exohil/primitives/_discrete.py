@@ -17,7 +17,7 @@ with x(0) = 1, start y(0) = y0, z(0) = 0, goal g, J_d kernels whose centres
 :math:`c_i = \exp(-\alpha_x\,i/(J_d-1))` are evenly spaced in normalised time s = t / tau and
 widths :math:`h_i = 1/(c_{i+1}-c_i)^2`. Temporal scaling: tau is the duration.
 
-Departure (documented in docs/primitives.md): Ijspeert multiplies f by (g - y0) for spatial
+Departure (documented in docs/decisions/index.md): Ijspeert multiplies f by (g - y0) for spatial
 scaling; exohil does not, because a squat starts and ends standing (g ~ y0), which makes that
 factor vanish and the weights explode. Start and goal still generalise exactly: the
 trajectory is linear in (y0, g, W).

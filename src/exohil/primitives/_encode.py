@@ -1,4 +1,4 @@
-"""Encode named columns of a recording as DMP weights (the library side of ``exohil encode``)."""
+"""Encode named columns of a recording as DMP weights (library side of ``exohil dmp encode``)."""
 
 from __future__ import annotations
 

@@ -14,7 +14,7 @@ Per joint i and harmonic j = 1..M ("eq. canonical_ome"):
     e_i = q_i - \tilde q_{di},\qquad
     \Omega_c = \frac{1}{N_a}\sum_{i}^{N_a}\Omega_i \quad\text{("eq. omega")}.
 
-Departures, each for a stated reason (also in docs/primitives.md):
+Departures, each for a stated reason (also in docs/decisions/index.md):
 
 * **Offset term** :math:`A_{i0}` with :math:`\dot A_{i0} = k_{c2} e_i` (Righetti / Ronsse
   form). The paper's sum has no constant term, but joint angles have a large mean (hip about

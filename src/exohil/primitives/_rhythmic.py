@@ -35,11 +35,12 @@ Conventions (``convention=``):
     ends*, so kernels 0 and J-1 coincide (the authors' weights have w[0] == w[J-1]).
 
 Default gains: beta = alpha / 4 (critically damped) in both; alpha = 30 in the authors'
-convention (their code) and alpha = 10 in the paper's (the paper gives no value; with 10 the
-J = 20 fit of the authors' Mul_dof knee is 0.41 deg RMSE instead of 0.69 deg, because the
-forcing then acts more like an acceleration, which follows the demonstration's velocity kink
-at 90 % of the cycle; the transient still decays as exp(-5 phi), to 1e-13 within one cycle).
-The DMP output is in whatever unit the demonstration had (rad for exohil).
+convention (their code) and alpha = 10 in the paper's (the paper gives no value; with 10
+the J = 20 fit of the authors' Mul_dof knee is closer than with 30 and within 0.5 deg RMSE
+(``tests/primitives/test_primitives_rhythmic.py``), because the forcing then acts more like an
+acceleration, which follows the demonstration's velocity kink at 90 % of the cycle; the
+transient still decays as exp(-5 phi), to 1e-13 within one cycle). The DMP output is in whatever
+unit the demonstration had (rad for exohil).
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ from exohil.primitives._fitting import least_squares
 CONVENTIONS = ("paper", "authors")
 #: Default alpha_z per convention. The paper gives no alpha_o; 10 (not the authors' 30) lets
 #: J = 20 kernels follow the authors' own demonstration (whose knee has a velocity kink at
-#: 90 % of the cycle) within 0.5 deg; see docs/primitives.md, "Departures".
+#: 90 % of the cycle) within 0.5 deg; see docs/decisions/index.md.
 DEFAULT_ALPHA_Z = {"paper": 10.0, "authors": 30.0}
 TWO_PI = 2.0 * math.pi
 # Harmonics whose steady-state amplitude is below this fraction of the largest are dropped.

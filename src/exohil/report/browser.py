@@ -2,7 +2,7 @@
 
 Uses Debian's ``chromium`` package (``apt-get install chromium``) with the flags a closed
 network needs (no background networking, no component updates, no sync, a fresh profile).
-Command line: ``exohil screenshot report.html --out report.png``.
+Command line: ``exohil report screenshot report.html --out report.png``.
 """
 
 from __future__ import annotations

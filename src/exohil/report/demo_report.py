@@ -78,7 +78,7 @@ def _anomaly(out, m) -> list[Section]:
     for sc, d in b.get("auc", {}).items():
         rows.append([sc] + [d.get(k) for k in keys])
     s.tables.append(Table(["scenario (medium severity)"] + [heads[k] for k in keys], rows,
-                          "AUC on held-out wearers (command: exohil benchmark anomaly --json)"))
+                          "AUC on held-out wearers (command: exohil anomaly benchmark --json)"))
     if "auc_by_severity" in b:
         rows = []
         for sc, levels in b["auc_by_severity"].items():
@@ -104,7 +104,7 @@ def _anomaly(out, m) -> list[Section]:
         f"exactly the modalities its name says: 'both' reads the torque against the wearer's "
         f"per-phase template at the encoder-driven phase, 'torque only' has the raw torque "
         f"and no phase, and the paper's channel layout (torque, angle and phase channels) is "
-        f"the last column (docs/anomaly.md).")
+        f"the last column (docs/guide/anomaly.md).")
     for f in b.get("figures", []):
         s.figures += _fig(out, f, f"{Path(f).stem.replace('_', ' ')}.")
     return [s]
@@ -128,7 +128,7 @@ def _translator(out, m) -> list[Section]:
             if paper and int(J) in paper:
                 rows.append([f"paper J={J}"] + [paper[int(J)].get(k, "") for k in MODELS])
         cap = (f"Walking -> {task}: leave-one-wearer-out RMSE in joint space (deg), mean +/- "
-               f"SD over folds (command: exohil benchmark translator --json).")
+               f"SD over folds (command: exohil translator benchmark --json).")
         if paper:
             cap += f" Paper rows: {PAPER}, Table {'II' if paper is PAPER_TABLE2 else 'III'}."
         elif task in PAPER_NN_RMSE:

@@ -1,7 +1,7 @@
 """A self-contained HTML report: figures embedded as base64 PNG, no external resources.
 
 The report opens offline in any browser; it is rendered headless by
-``chromium --headless --screenshot`` in the documented check (docs/demo.md).
+``chromium --headless --screenshot`` in the documented check (docs/guide/demo.md).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ measured).
 
 What drives the wearer (``evaluator`` in every result):
 
-- ``"surrogate"`` (what exists today): :mod:`exohil.studies.hil.surrogate`, stride-level
+- ``"surrogate"``: :mod:`exohil.studies.hil.surrogate`, stride-level
   (101 samples per stride), an impedance/lag interaction model with an anomaly-score stand-in.
   The simulated session is faster than real time, so "ready at the heel strike" is decided
   from the optimiser's measured CPU time (its worker thread; the wall time on a shared

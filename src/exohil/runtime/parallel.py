@@ -1,9 +1,9 @@
 """Run independent tasks in parallel: local processes or a Ray cluster, same results.
 
-:func:`map_tasks` is the one place where exohil fans work out (cross-validation folds x models,
-later lambda sweeps and BO restarts). The result list is always in the order of ``items``,
-whatever the backend and whatever order the tasks finish in, so a seeded computation gives
-the same numbers on ``"local"`` and on ``"ray"``.
+:func:`map_tasks` is the one place where exohil fans work out (the translator benchmark's
+folds x models, the HIL benchmark's wearers x seeds x methods). The result list is always in
+the order of ``items``, whatever the backend and whatever order the tasks finish in, so a seeded
+computation gives the same numbers on ``"local"`` and on ``"ray"``.
 
 Functions sent to workers must be importable at module level (picklable) and must not rely on
 state of the parent process: each task gets everything it needs through its item.
