@@ -56,7 +56,7 @@ def test_train_anomaly_cli_writes_a_loadable_model(cohort_file, tmp_path):
         assert res["channels"] == ["tau_spring_knee_l", "tau_spring_knee_r"]
         assert res["template"] is None and res["modalities"] == ["torque"]
         assert load_detector(out, expect=WindowSpec(inputs="torque")).template_ is None
-    # the earlier rounds' "torque" model (channel subset: the template at the encoder phase)
+    # the channels ablation's "torque" model (channel subset: the template at the encoder phase)
     r = CliRunner().invoke(app, base + ["--inputs", "torque", "--ablation", "channels"])
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res["channels"] == ["dev_tau_spring_knee_l", "dev_tau_spring_knee_r"]

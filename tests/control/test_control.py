@@ -57,7 +57,7 @@ def test_calibration_keeps_normal_nominal_and_lowers_conflict():
     normal = rng.gamma(2.0, 0.01, size=5000)           # raw MSE-like scores in [0, 0.1]
     conflict = rng.gamma(2.0, 0.01, size=500) + 0.25
     p = WeightParams()
-    # uncalibrated: raw scores never move w (the observation)
+    # uncalibrated: raw scores never move w
     assert np.min(weight(conflict, p)) > 0.999 * p.w_nominal
     sc = calibrate_score_scaling(normal, p)
     w_norm = weight(sc.apply(normal), p)

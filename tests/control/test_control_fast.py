@@ -1,7 +1,7 @@
-"""The compiled control step (exohil.control._kernels) against the commands the previous
-numpy implementation produced on the same recorded frame sequences (stored in
-tests/fixtures/control_step_reference.npz by ``_record`` before the change), its allocation-free
-tick, and its JIT compile cache."""
+"""The compiled control step (exohil.control._kernels) against reference commands of a
+numpy implementation of the step on the same frame sequences (stored in
+tests/fixtures/control_step_reference.npz by ``_record``), its allocation-free tick, and its
+JIT compile cache."""
 
 from __future__ import annotations
 
@@ -25,8 +25,8 @@ SCENARIOS = {
                                             qdd_r_rate_term=False, motor_damping=0.1),
                           ("knee_l", "knee_r"), ("score",)),
     "paper_fixed": ("fixed_impedance", "paper", None, ()),
-    # the recording predates the transparent torque loop: these two name the law they were
-    # recorded with (the default; tests/control/test_control_transparent.py checks the torque loop)
+    # these two name the transparent law of the recording, "feedforward" (the class default;
+    # tests/control/test_control_transparent.py checks the torque loop)
     "transparent_options": ("transparent", dict(transparent_accel_ff=0.5, motor_damping=0.1,
                                                 uf_rate_ff=0.5, transparent_law="feedforward"),
                             None, ()),

@@ -174,9 +174,9 @@ def test_fuzz_step_outputs_finite_and_within_limits(seq, mode, params):
 
 @pytest.mark.parametrize("joint", [0, 1])
 def test_a_huge_finite_reading_is_an_invalid_frame(joint):
-    """The case the fuzz found: one frame with an angle of 2.5e305 rad (finite), then an
-    invalid frame. The huge reading used to enter the filters, whose states overflowed to
-    inf, and the observer's prediction through the next gap raised (math.cos(inf)). Now a
+    """A fuzz case: one frame with an angle of 2.5e305 rad (finite), then an invalid
+    frame. Unchecked, the huge reading would enter the filters, whose states overflow to inf,
+    and the observer's prediction through the next gap would raise (math.cos(inf)); so a
     reading beyond MAX_READING is an invalid frame: fault, transparent, nothing updated."""
     from exohil.control._kernels import MAX_READING
     ctl = build_controller("transparent", TwoLinkLeg(),
@@ -272,6 +272,6 @@ def test_normative_closed_loop_metrics_on_testbed():
     m = closed_loop_metrics(log)
     assert m["nan_commands"] == 0
     assert log["fault"].max() == 0
-    # testbed numbers (quantised 2048-line encoders); see docs/control.md for the sweep
+    # testbed numbers (quantised 2048-line encoders); the sweep: docs/results/control.md
     assert m["dob_error_ratio"] < 0.5
     assert m["impedance_residual_ratio"] < 0.5

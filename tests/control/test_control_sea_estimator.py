@@ -146,10 +146,10 @@ def _sea_trajectory(seconds=4.0, dt=1e-3, sub=20, seed=0, M=0.3):  # noqa: N803
 def test_quantised_encoders_beat_the_kinematic_filter_on_a_synthetic_sea():
     """2048-line encoders (0.3 counts of noise before rounding, 1 tick latency): the
     SEA-model velocity at the current tick against the kinematic filter's (same noise
-    model, its latency prediction ``v + a L``, at its best white-jerk density: 0.053 rad/s
-    for 1e3 / 1e4 / 1e5: 0.070 / 0.053 / 0.075). Measured 0.044 vs 0.053 rad/s (0.84x;
-    bound 0.9x): even with the exact model the gain is modest, since the spring deflection
-    is quantised as coarsely as the joint (docs/control.md)."""
+    model, its latency prediction ``v + a L``, at the best of the white-jerk densities 1e3 /
+    1e4 / 1e5, 1e4). This test measures 0.044 vs 0.053 rad/s (0.84x; asserted below 0.9x):
+    even with the exact model the gain is modest, since the spring deflection is quantised
+    as coarsely as the joint (docs/guide/control.md)."""
     dt = 1e-3
     X, u = _sea_trajectory()
     n = u.size
@@ -331,7 +331,7 @@ def test_closed_loop_on_the_simulator_with_the_sea_model():
     """4.5 s of normative walking with ``velocity_estimator="sea_model"``: the residual's
     decomposition (with the law's SEA-model ``q_hat, qd_hat``) stays an identity, no fault,
     no NaN command, and the law's velocity error against the true state stays at the
-    kinematic filter's level (measured 0.06-0.09 rad/s on 30 s runs; bound 0.15)."""
+    kinematic filter's level (bound 0.15 rad/s)."""
     from exohil.data.cohort import generate_cohort
     from exohil.dynamics import SEAParams
     from exohil.studies.control.diagnose import residual_diagnosis

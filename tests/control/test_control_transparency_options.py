@@ -1,9 +1,9 @@
-"""Opt-in options of the transparent SEA torque loop (issue 5, transparency): the
-constant-jerk Kalman acceleration (``accel_estimator="kalman"`` /
-``transparent_accel_estimator="kalman"``) and the separate corner of the torque error's rate
-(``torque_rate_cutoff_hz``). The defaults stay the earlier law bit for bit
-(tests/control/test_control_fast.py and tests/control/test_control_transparent.py check that); here: the
-filter design against an independent Riccati recursion and a closed form, the two
+"""Opt-in options of the transparent SEA torque loop: the constant-jerk Kalman acceleration
+(``accel_estimator="kalman"`` / ``transparent_accel_estimator="kalman"``) and the separate
+corner of the torque error's rate (``torque_rate_cutoff_hz``). With the options off (the
+``ControllerParams`` defaults) the loop is the filtered-difference law bit for bit
+(tests/control/test_control_fast.py and tests/control/test_control_transparent.py check
+that); here: the filter design against an independent Riccati recursion and a closed form, the two
 implementations (simulator baseline, compiled controller tick) against each other with the
 options on, an allocation-free tick, input checks, and the effect on the simulator."""
 
@@ -199,12 +199,11 @@ def test_gain_function_refuses_bad_input():
 
 
 def test_options_lower_the_cuff_torque_on_the_simulator():
-    """(~3 s) Wearer 1 of a 2-wearer cohort, 8 s walking (measured: cuff 0.70 -> 0.53 N*m,
-    motors off 3.24; fallback 0.68 -> 0.55 N*m, per-tick change p99 20.7 -> 8.6 N*m): the
-    simulator's transparent law (the options, the default since they were measured) against
-    the earlier filtered-difference law (``transparent="difference"``) and the motors off
-    (the issue's ratio, cuff torque at the knees); then the fault fallback of the controller
-    with each law: lower cuff torque, nothing at the torque limit, a smoother command."""
+    """(~3 s) Wearer 1 of a 2-wearer cohort, 8 s walking: the simulator preset's transparent
+    law (the options on, ``ControllerParams.simulator()``) against the filtered-difference law
+    (``transparent="difference"``) and the motors off (``tau_int_ratio``: motors-off over
+    transparent cuff torque at the knees); then the fault fallback of the controller with
+    each law: lower cuff torque, nothing at the torque limit, a smoother command."""
     from exohil.data.cohort import generate_cohort
     from exohil.studies.control.simulated import fault_fallback, transparency, transparent_variant
     from exohil.studies.session import TRANSPARENT_OPTIONS

@@ -1,7 +1,7 @@
 """The ImpedanceController's transparent mode (also its fallback on any fault) is the SEA
 torque loop of the simulator's TransparentController: checked against that second
-implementation on the same frames, and in closed loop on the simulator (the earlier law
-oscillated there at ~39 Hz against the torque limit)."""
+implementation on the same frames, and in closed loop on the simulator (where the feedforward
+law, ``transparent_law="feedforward"``, oscillates against the torque limit)."""
 
 import math
 
@@ -33,7 +33,7 @@ def test_torque_loop_equals_the_baseline_controller():
 def test_fault_fallback_is_transparent_on_the_simulator():
     """A real fault (one NaN knee reading) latches transparent mode; with the simulator
     preset's torque loop the wearer then feels less than a third of the motors-off drag and
-    nothing at the torque limit; the earlier law is worse than the motors off."""
+    nothing at the torque limit; the feedforward law is worse than the motors off."""
     from exohil.data.cohort import generate_cohort
     from exohil.studies.control.simulated import fault_fallback
     ds = generate_cohort(1, 7, trials_per_task=1, cycles_per_trial=4)

@@ -57,5 +57,5 @@ def test_bad_arguments():
 
 
 # The Ray path of map_tasks is tested with exohil's own fold function, in one Ray instance,
-# by tests/studies/translator/test_translator_bench.py::test_ray_gives_the_same_numbers_as_local (Ray start-up
-# is the slow part, so it is paid once).
+# by test_ray_gives_the_same_numbers_as_local in tests/studies/translator/
+# test_translator_bench.py (Ray start-up is the slow part, so it is paid once).

@@ -379,8 +379,8 @@ def test_pooled_score_is_the_largest_run_mean_of_the_squared_errors(trained):
 
 def test_score_pool_s_detector_round_trip_and_old_files(trained, tmp_path):
     """A pooled detector scores through the pooled path, saves and loads it; a bad duration
-    is refused when the detector is made; a format-1 file (no score_pool_s) loads with the
-    whole-window score it was made with."""
+    is refused when the detector is made; a format-1 file (no score_pool_s) loads and scores
+    with the whole-window score."""
     import copy
     dt_block = 1.0 / SPEC.feature_rate_hz
     for bad in (0.0, dt_block / 2, SPEC.window_s + dt_block, float("nan"), "0.1", True):

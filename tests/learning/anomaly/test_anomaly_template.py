@@ -239,7 +239,7 @@ def test_model_without_template_keeps_working_and_template_model_needs_one(tmp_p
     with np.load(tmp_path / "raw.npz", allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
         assert "template_mean" not in z.files and "template" not in meta
-    # a file written before the option existed (no template keys in the spec)
+    # a model file without the template keys in its spec
     for k in ("template", "template_bins"):
         meta["spec"].pop(k)
     with np.load(tmp_path / "raw.npz", allow_pickle=False) as z:

@@ -1,4 +1,4 @@
-"""HIL cost, HILBayesOpt and the peer optimisers (issue 8)."""
+"""HIL cost, HILBayesOpt and the peer optimisers."""
 
 from __future__ import annotations
 
@@ -224,7 +224,7 @@ def test_corrupt_state_is_refused_and_the_backup_resumes(tmp_path):
     b = HILBayesOpt.resume(p, use_backup=True)
     assert b.n_told == 3  # the backup is the state before the last tell
     doc = json.loads(good)
-    doc["state"]["history"][0]["cost"] = 0.0  # edited: checksum no longer matches
+    doc["state"]["history"][0]["cost"] = 0.0  # edited: the checksum does not match
     p.write_text(json.dumps(doc))
     with pytest.raises(StateFileError, match="checksum"):
         HILBayesOpt.resume(p)

@@ -163,7 +163,8 @@ def test_modality_split_of_the_both_model_picks_the_torque_and_encoder_channels(
 
 
 def test_vae_keywords_of_a_config_can_override_seed_and_epochs():
-    """``extra={"vae": {...}}`` reaches the VAE and may set its seed (it was passed twice)."""
+    """``extra={"vae": {...}}`` reaches the VAE and overrides the config's seed (one value
+    per keyword, no duplicate)."""
     from dataclasses import replace
 
     from exohil.studies.anomaly.benchmark import QUICK, _vae_kwargs

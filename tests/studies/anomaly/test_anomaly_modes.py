@@ -90,7 +90,7 @@ def test_torque_sources_layout_and_columns():
 def test_spec_without_torque_key_reads_as_spring():
     d = WindowSpec().to_dict()
     assert d["torque"] == "spring"
-    del d["torque"]                                    # a model file from before the option
+    del d["torque"]                                    # a model file without the field
     assert WindowSpec.from_dict(d) == WindowSpec()
 
 
@@ -161,10 +161,10 @@ def test_model_file_without_score_scale_reads_as_uncalibrated(det2, tmp_path):
     meta = json.loads(str(arrays["meta"]))
     del meta["score_scale"]
     del meta["spec"]["torque"]
-    meta["spec"]["inputs"] = "encoder"                  # an old-style (spring) encoder model
+    meta["spec"]["inputs"] = "encoder"                  # a spring encoder model, no torque key
     arrays["meta"] = np.array(json.dumps(meta))
     np.savez(p, **arrays)
-    with pytest.raises(ModelMismatchError):             # channels no longer match the weights
+    with pytest.raises(ModelMismatchError):             # the channels do not match the weights
         load_detector(p)
     meta["spec"]["inputs"] = "both"
     meta["spec"]["torque"] = "spring+dob"

@@ -1,5 +1,6 @@
-"""The holding run's per-segment impedance residual (``_simstudy._hold_segments``) against
-:func:`exohil.control.closed_loop_metrics`, a second implementation of the issue's residual
+"""The holding run's per-segment impedance residual (``_hold_segments`` of
+:mod:`exohil.studies.control.simulated`) against :func:`exohil.control.closed_loop_metrics`,
+a second implementation of the impedance residual
 ``C_d(t)(qd - qd_d) + K_d(t)(q - q_d) - tau_hat`` (the segment code gets it as ``w C_d z``
 through eq. vectorz's identity)."""
 

@@ -1,5 +1,5 @@
 """The controller of exohil.control in closed loop on the project simulator (exohil.sim):
-torque bookkeeping, issue-5 metrics in simulate(), Theorem 1 on the simulator, CLI."""
+torque bookkeeping, the closed-loop metrics in simulate(), Theorem 1 on the simulator, CLI."""
 
 from __future__ import annotations
 
@@ -67,15 +67,14 @@ def test_logged_torques_match_the_equations_of_motion(normative_log, models):
     assert rms(err_int) < 1e-9 * rms(scale)
 
 
-def test_simulate_normative_reports_issue5_metrics(normative_log):
+def test_simulate_normative_reports_closed_loop_metrics(normative_log):
     m = normative_log.metrics
     for key in ("impedance_residual_ratio", "dob_error_ratio", "w_min", "nan_commands"):
         assert key in m
     assert m["nan_commands"] == 0 and m["faults"] == []
     assert m["control_joints"] == ["knee_l", "knee_r"]
     assert m["w_min"] == pytest.approx(2.0, abs=1e-3)       # no score: nominal weight
-    # measured 10.4 % / 50 % over 30 s (docs/control.md); a 5 s run with 2 s skipped
-    # (with the 30 ms heel-strike compensation, the default: 14.5 % / 82 % over 30 s)
+    # a 5 s run with 2 s skipped (the 30 s numbers: docs/results/control.md)
     assert m["dob_error_ratio"] < 0.2
     assert m["impedance_residual_ratio"] < 0.8
     # the logged controller internals reproduce the metric (independent recomputation)
@@ -120,15 +119,15 @@ def test_theorem1_on_the_simulator_z_converges(cohort, models):
     assert t[k0] < 0.03 and V[k0] > 0.1
     assert V[(t > 0.1) & (t < 0.12)].max() < 0.02 * V[k0]
     # V decays exponentially; the nominal loop (M + B) z' = -K_z z predicts the rate
-    # 2 K_z / lambda_max(M + B); measured about 0.23 of it (the SEA lag and the observer
-    # transient are not in the theorem's z equation): require at least 0.15
+    # 2 K_z / lambda_max(M + B); this run decays at about 0.23 of it (the SEA lag and the
+    # observer transient are not in the theorem's z equation): require at least 0.15
     lam = max(np.linalg.eigvalsh(exo.M(q)[np.ix_(KNEES, KNEES)]).max()
               for q in log.q[:200]) + sea.B
     rate = 2.0 * p.K_z / lam                          # V ~ exp(-rate t)
     k1 = int(np.searchsorted(t, t[k0] + 0.05))
     assert V[k1] < V[k0] * np.exp(-0.15 * rate * (t[k1] - t[k0]))
     # not checked here: the literal ultimate bound ||z|| <= ||tau_hat - tau_e|| / K_z,
-    # which the simulator violates (docs/control.md); the testbed test checks it
+    # which the simulator violates (docs/guide/control.md); the testbed test checks it
     assert np.linalg.norm(z[t > 0.1], axis=1).max() < 0.5
     assert log.metrics["faults"] == [] and log.metrics["nan_commands"] == 0
 

@@ -1,4 +1,4 @@
-"""Per-wearer issue-5 ratios (`exohil control wearers`): rows agree with the single-run
+"""Per-wearer closed-loop ratios (`exohil control wearers`): rows agree with the single-run
 studies, the summary counts agree with the rows, bad indices are refused."""
 
 import json
