@@ -1,4 +1,4 @@
-"""Wall time of one proposal at 40 dimensions with 200 observations (issue 8).
+"""Wall time of one proposal at 40 dimensions with 200 observations (the target: < 1 s).
 
 Cases (each measured in this run):
 
@@ -57,9 +57,9 @@ def main(argv=None) -> dict:
 
     import torch
     torch.set_num_threads(1)
-    from exohil.studies.hil.benchmark import _limit_blas_threads
     from exohil.learning.bayesopt import HILBayesOpt
     from exohil.learning.bayesopt._optimizers import AuthorsBayesOpt
+    from exohil.studies.hil.benchmark import _limit_blas_threads
 
     _limit_blas_threads()  # one BLAS / OpenMP thread for scikit-learn's GP too (bayes_opt)
 

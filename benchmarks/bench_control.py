@@ -3,7 +3,7 @@ and 4 joints, against a naive numpy implementation of the same law measured in t
 (fresh arrays every tick, ``np.linalg.inv(M)``, explicit-Euler DOB, finite-difference
 velocity, no safety layer). Target: p99 <= 50 us. The controller's tick runs the compiled
 kernels of exohil.control._kernels (numba; compiled on first use and cached); without numba
-the same kernels run interpreted and this benchmark is ~20x slower.
+the same kernels run interpreted and this benchmark is much slower.
 
 Usage: python benchmarks/bench_control.py [--json] [--steps N]
 """
@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from exohil.control import build_controller
-from exohil.studies.control.testbed import TwoLinkLeg, gait_cycle
 from exohil.interfaces import SensorFrame
 from exohil.machine import machine_info
+from exohil.studies.control.testbed import TwoLinkLeg, gait_cycle
 
 
 class NaiveController:

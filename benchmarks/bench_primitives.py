@@ -30,8 +30,8 @@ import time
 
 import numpy as np
 
-from exohil.primitives import AdaptiveOscillator, RhythmicDMP
 from exohil.machine import machine_info
+from exohil.primitives import AdaptiveOscillator, RhythmicDMP
 
 TWO_PI = 2.0 * math.pi
 DT = 1e-3
