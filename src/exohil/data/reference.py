@@ -182,6 +182,8 @@ def parse_reference(raw: dict) -> BoviReference:
 def load_bovi() -> BoviReference:
     """The packaged Bovi et al. (2011) adult reference (read once, then cached; read-only).
 
+    Examples
+    --------
     >>> ref = load_bovi()
     >>> mean, sd = ref.angles_deg["walking"]["knee"]   # degrees, flexion positive, (101,)
     >>> ref.parameters["walking"]["cadence_steps_per_min"]   # (mean, sd)  # doctest: +SKIP

@@ -132,8 +132,16 @@ class DiscreteDMP:
         ten times smaller than with the common 4.0 (x(1) = 0.018) for the same fit error,
         which conditions the optimiser and translator better.
 
-    Fitted attributes: ``weights_`` (n_joints, J_d), ``y0_`` and ``g_`` (n_joints,) rad,
-    ``tau_`` (s), ``fit_rmse_`` (n_joints,) rad.
+    Attributes
+    ----------
+    weights_ : array (n_joints, J_d)
+        Fitted weights.
+    y0_, g_ : array (n_joints,)
+        Start and goal, rad.
+    tau_ : float
+        Duration, s.
+    fit_rmse_ : array (n_joints,)
+        Fit RMSE, rad.
     """
 
     def __init__(self, n_joints: int, n_kernels: int = 15, alpha_z: float = 25.0,
