@@ -32,6 +32,12 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
 plugins:
   - search
   - mkdocstrings:
@@ -58,6 +64,7 @@ nav:
       - The virtual cohort: guide/cohort.md
       - Your own recordings: guide/data.md
       - Movement primitives: guide/primitives.md
+      - Dynamics models: guide/dynamics.md
       - Simulate: guide/simulate.md
       - Control: guide/control.md
       - Conflict detection: guide/anomaly.md
