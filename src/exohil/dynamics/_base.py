@@ -7,7 +7,7 @@ and is checked by one contract test. Shapes: ``q, qd`` are ``(n,)``; ``M, C`` ar
 ``g`` is ``(n,)``. ``out=`` buffers are filled in place and returned (no allocation per call in
 the hot path when given).
 
-Conventions (see docs/dynamics.md): sagittal plane, flexion positive, hip flexion swings the
+Conventions (see docs/reference/units.md): sagittal plane, flexion positive, hip flexion swings the
 thigh forward, knee flexion swings the shank backwards relative to the thigh, ``q = 0`` is
 upright standing. Both exohil implementations (:class:`~exohil.dynamics.PlanarLegModel`,
 :class:`~exohil.dynamics.PinocchioModel`) also provide ``energy(q, qd) -> float`` (J, kinetic +

@@ -15,9 +15,9 @@ leg and foot        0.061           0.246            0.606               0.416
 The thigh runs from the greater trochanter (hip joint centre) to the femoral condyles (knee);
 "leg and foot" is Winter's combined shank + foot segment, measured from the femoral condyles to
 the medial malleolus, with the foot held at a right angle to the shank. exohil uses it because
-the planar model has no ankle joint: the foot is rigidly attached to the shank (departure from a
-full gait model, written down in docs/dynamics.md). The table is self-consistent: the radius of
-gyration about the proximal joint, 0.540 (thigh) and 0.735 (leg and foot), satisfies
+the planar model has no ankle joint: the foot is rigidly attached to the shank (departure from
+a full gait model, written down in docs/decisions/index.md). The table is self-consistent: the
+radius of gyration about the proximal joint, 0.540 (thigh) and 0.735 (leg and foot), satisfies
 ``rho_prox**2 = rho_com**2 + com**2`` to three digits, which the tests check.
 """
 

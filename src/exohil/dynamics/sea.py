@@ -17,14 +17,14 @@ component set with ratio 100 (wave-generator inertia about 0.019 kg*cm^2, maximu
 about 8500 rpm). These are approximate catalogue figures of the class, not a checked
 datasheet; put your own actuator's numbers into :meth:`SEAParams.from_actuator`. They give
 
-- B = (3.33e-6 + 1.93e-6) kg*m^2 x 100^2 = 0.0526 kg*m^2 (a reviewer's 1-DoF check of the
-  paper's controller used B = 0.1 kg*m^2, the same order);
+- B = (3.33e-6 + 1.93e-6) kg*m^2 x 100^2 = 0.0526 kg*m^2 (the same order as the
+  B = 0.1 kg*m^2 of a 1-DoF check of the paper's controller);
 - u limit 0.4 N*m x 100 x 0.75 efficiency = 30 N*m at the joint;
 - speed limit 8500 rpm / 100 = 8.9 rad/s at the joint side;
 - D = 0.1 N*m*s/rad at the joint side (order of magnitude of harmonic-drive viscous loss).
 
 Named actuator classes (:data:`ACTUATOR_CLASSES`, :func:`actuator_class`), for studies of the
-SEA's bandwidth (issue 5: "show how the results depend on B"). They are built with
+SEA's bandwidth (how the closed-loop results depend on B). They are built with
 :meth:`SEAParams.from_actuator` from the same motor and component-set figures as the default,
 only the gear ratio changing, so B, the torque limit and the speed limit change together
 (B ~ N^2, u_max ~ N, speed ~ 1/N):

@@ -28,11 +28,11 @@ knee moment is about 1.5 N*m for a 70 kg wearer walking.
 
 A severity may also be a number, read in the kind's unit (``SEVERITY_UNITS``): e.g.
 ``phase_lag`` with 10 means 10 % cycle. The group names ``asynchronisation`` and ``imbalance``
-pick one of their kinds with the seed; ``fatigue`` is an alias of ``imbalance``.
+pick one of their kinds with the seed; ``fatigue`` names the ``imbalance`` group too.
 
 Timing: the onset is drawn uniformly in [35 %, 55 %] of the session (at least 3 s in, or half
-the session when it is shorter than 6 s), the
-duration is the kind's (``DURATION_S``), clipped to end 0.5 s before the session's end.
+the session when it is shorter than 6 s), the duration is the kind's (``DURATION_S``),
+clipped to end 0.5 s before the session's end.
 """
 
 from __future__ import annotations
