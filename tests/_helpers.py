@@ -79,8 +79,8 @@ def run_transparent_laws(base_kw=None, params_kw=None, n_ticks: int = 1500):
     n = dyn.n
     sea = SEAParams()
     joints = tuple(f"j{i}" for i in range(n))
-    params = ControllerParams(motor_damping=sea.damping_nms_per_rad,
-                              transparent_law="torque_loop", **(params_kw or {}))
+    params = ControllerParams().replace(motor_damping=sea.damping_nms_per_rad,
+                                        transparent_law="torque_loop", **(params_kw or {}))
     ctl = build_controller("transparent", dyn, sea, params=params)
     base = TransparentController(sea, joints, joints,
                                  exo_gravity=lambda q, out: dyn.g(q, out=out),

@@ -177,7 +177,7 @@ def test_boundary_layer_eigenvalues_closed_form_and_paper_kv():
     np.testing.assert_allclose(np.abs(lam), math.sqrt(K / B), rtol=1e-9)
     np.testing.assert_allclose(lam.real, -1e-3 / (2 * B), rtol=1e-9)
     assert damping_ratio(K, B, 1e-3) < 1e-4
-    kv = ControllerParams().kv_vector(sea_spec({"K": K, "B": B}, 1))[0]
+    kv = ControllerParams().sea_loop.kv_vector(sea_spec({"K": K, "B": B}, 1))[0]
     assert kv == pytest.approx(2 * 0.7 * math.sqrt(K * B))
     lam2 = boundary_layer_eigenvalues(K, B, kv)[0]
     assert np.all(lam2.real < -50.0)
@@ -249,12 +249,12 @@ def test_build_controller_validates():
     with pytest.raises(ParameterError):
         build_controller("transparent", dyn, None, not_a_gain=1.0)
     with pytest.raises(ParameterError):
-        ControllerParams(C_d=-1.0)
+        ControllerParams().replace(C_d=-1.0)
     c = build_controller("transparent", dyn, {"stiffness_nm_per_rad": 500.0, "B": 0.05},
                          beta=50.0)
     assert c.sea.K[0] == 500.0 and c.sea.B[1] == 0.05 and c.dob.beta == 50.0
     p = ControllerParams.paper()
-    assert p.K_v == 1e-3 and p.phi_z == 0.0 and p.K_z == 25.0
+    assert p.sea_loop.K_v == 1e-3 and p.impedance.phi_z == 0.0 and p.impedance.K_z == 25.0
 
 
 def test_metrics_closed_form():

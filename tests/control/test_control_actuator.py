@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 
@@ -62,7 +61,7 @@ def test_for_actuator_is_exactly_the_preset_for_the_default_class():
     sea = SEAParams()
     assert ControllerParams.for_actuator(sea) == ControllerParams.simulator(
         motor_damping=sea.damping_nms_per_rad)
-    base = ControllerParams(K_z=(20.0, 25.0), beta=70.0)
+    base = ControllerParams().replace(K_z=(20.0, 25.0), beta=70.0)
     assert ControllerParams.for_actuator(sea, base) is base
 
 
@@ -72,23 +71,23 @@ def test_for_actuator_rule_closed_form(name):
     p = ControllerParams.for_actuator(sea)
     B = sea.B
     # K_z proportional to B (K_z / B kept at the default class's 18 / B0)
-    assert p.K_z / B == pytest.approx(18.0 / B0, rel=1e-12)
+    assert p.impedance.K_z / B == pytest.approx(18.0 / B0, rel=1e-12)
     # Kalman bandwidth ~ psd^(1/6) moved with the SEA mode sqrt(K/B)
-    assert (p.deflection_jerk_psd / 1e4) ** (1 / 6) == pytest.approx(math.sqrt(B0 / B),
-                                                                       rel=1e-12)
+    assert (p.estimators.deflection_jerk_psd / 1e4) ** (1 / 6) == pytest.approx(
+        math.sqrt(B0 / B), rel=1e-12)
     # K_v follows B through kv_vector: 2 zeta sqrt(K B)
     from exohil.control import sea_spec
-    assert p.kv_vector(sea_spec(sea, 2)) == pytest.approx(
+    assert p.sea_loop.kv_vector(sea_spec(sea, 2)) == pytest.approx(
         [2 * 0.7 * math.sqrt(635.0 * B)] * 2, rel=1e-12)
     # everything else is the preset's
     ref = ControllerParams.simulator(motor_damping=0.1)
-    assert dataclasses.replace(p, K_z=ref.K_z, deflection_jerk_psd=1e4) == ref
+    assert p.replace(K_z=ref.impedance.K_z, deflection_jerk_psd=1e4) == ref
 
 
 def test_for_actuator_per_joint_and_bad_inputs():
     sea = actuator_class("gear50")
-    p = ControllerParams.for_actuator(sea, ControllerParams(K_z=(10.0, 20.0)))
-    assert p.K_z == pytest.approx((10.0 * sea.B / B0, 20.0 * sea.B / B0), rel=1e-12)
+    p = ControllerParams.for_actuator(sea, ControllerParams().replace(K_z=(10.0, 20.0)))
+    assert p.impedance.K_z == pytest.approx((10.0 * sea.B / B0, 20.0 * sea.B / B0), rel=1e-12)
     with pytest.raises(ParameterError):
         ControllerParams.for_actuator(sea, reference_inertia_kgm2=-1.0)
     with pytest.raises(ParameterError):
@@ -107,22 +106,26 @@ def _hf_rms(log, f_lo=25.0):
 
 
 def test_gear70_oscillates_with_the_preset_and_not_with_derived_gains(cohort):
-    from exohil.studies.session import simulate
+    from exohil.sim import SimConfig
+    from exohil.studies.session import ControlSetup, simulate
     sea = actuator_class("gear70")
     runs = {}
     for name, p in (("preset", ControllerParams.simulator(motor_damping=0.1)),
                     ("derived", ControllerParams.for_actuator(sea))):
-        runs[name] = simulate(cohort, 0, "walking", "normative", seconds=4.0, seed=0,
-                              sea=sea, control_params=p)
+        runs[name] = simulate(cohort,
+                              SimConfig(wearer=0, task="walking", seconds=4.0, seed=0, sea=sea),
+                              "normative", control=ControlSetup(params=p))
     hf = {k: _hf_rms(v) for k, v in runs.items()}
     sat = {k: v.metrics["saturated_ticks"] for k, v in runs.items()}
     assert runs["derived"].metrics["nan_commands"] == 0
     assert hf["preset"] > 3.0 * hf["derived"], hf          # the 35-60 Hz limit cycle
     assert sat["preset"] > 10 * max(sat["derived"], 1), sat
     # the default class's derived gains are the preset: same run, same numbers
-    d0 = simulate(cohort, 0, "walking", "normative", seconds=2.5, seed=0, sea=SEAParams(),
-                  control_params=ControllerParams.for_actuator(SEAParams()))
-    p0 = simulate(cohort, 0, "walking", "normative", seconds=2.5, seed=0, sea=SEAParams())
+    d0 = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=2.5, seed=0, sea=SEAParams()),
+                  "normative",
+                  control=ControlSetup(params=ControllerParams.for_actuator(SEAParams())))
+    p0 = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=2.5, seed=0, sea=SEAParams()),
+                  "normative")
     np.testing.assert_array_equal(d0.u, p0.u)
 
 
@@ -139,7 +142,7 @@ def test_cli_control_sweep_actuator(cohort, tmp_path):
     (row,) = json.loads(res.stdout.strip().splitlines()[-1])["rows"]
     sea = actuator_class("gear70")
     assert row["actuator"] == "gear70" and row["B_kgm2"] == pytest.approx(sea.B)
-    assert row["K_z"] == pytest.approx(ControllerParams.for_actuator(sea).K_z)
+    assert row["K_z"] == pytest.approx(ControllerParams.for_actuator(sea).impedance.K_z)
     assert row["torque_limit_nm"] == pytest.approx(21.0)
     tr = row["transparency"]
     assert row["transparent_tau_int_ratio"] == pytest.approx(
@@ -184,4 +187,4 @@ def test_diagnose_actuator_flags(capsys, monkeypatch):
     assert held["sensor_params"] is None
     assert diagnose.main(["--hold-w", "0.6", "--encoder-lines", "8192"]) == 0
     assert held["sensor_params"].encoder_lines == 8192
-    assert held["params"].encoder_lines == 8192
+    assert held["params"].estimators.encoder_lines == 8192

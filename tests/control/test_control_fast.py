@@ -52,7 +52,7 @@ def run_scenario(name: str):
     mode, kw, actuated, events = SCENARIOS[name]
     dyn = TwoLinkLeg(legs=2)
     n = dyn.n
-    params = ControllerParams.paper() if kw == "paper" else ControllerParams(**kw)
+    params = ControllerParams.paper() if kw == "paper" else ControllerParams().replace(**kw)
     cyc = np.tile(gait_cycle(np.linspace(0, 2 * np.pi, 200, endpoint=False)), (1, 2))
     ref = CycleReference(cyc, 1.1, follow_heel_strikes=False)
     ctl = build_controller(mode, dyn, {"K": 635.0, "B": 0.1}, reference=ref, params=params,

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from exohil.control import ControllerParams, SafetyParams, build_controller
+from exohil.control import ControllerParams, build_controller
 from exohil.dynamics import SEAParams
 from exohil.studies.control.testbed import TwoLinkLeg
 from tests._helpers import WalkingFrames
@@ -16,8 +16,8 @@ def _run(gap, *, predict=True, kind="stale", n_ticks=1000):
     dyn = TwoLinkLeg(legs=2)
     n = dyn.n
     sea = SEAParams()
-    params = ControllerParams(motor_damping=sea.damping_nms_per_rad,
-                              safety=SafetyParams(predict_through_gaps=predict))
+    params = ControllerParams().replace(motor_damping=sea.damping_nms_per_rad,
+                                        predict_through_gaps=predict)
     ctl = build_controller("transparent", dyn, sea, params=params)
     w = WalkingFrames(n_ticks, n, sea.K)
     t, q, frame = w.t, w.q, w.frame
@@ -66,8 +66,8 @@ def test_the_reset_frame_is_not_a_gap():
     sea = SEAParams()
     U = []
     for predict in (True, False):
-        params = ControllerParams(motor_damping=sea.damping_nms_per_rad,
-                                  safety=SafetyParams(predict_through_gaps=predict))
+        params = ControllerParams().replace(motor_damping=sea.damping_nms_per_rad,
+                                            predict_through_gaps=predict)
         ctl = build_controller("transparent", dyn, sea, params=params)
         w = WalkingFrames(300, dyn.n, sea.K)
         ctl.reset(w.fill(0))

@@ -176,16 +176,16 @@ def test_quantised_encoders_beat_the_kinematic_filter_on_a_synthetic_sea():
 
 
 def test_controller_option_default_is_kinematic_and_refuses_bad_values():
-    assert ControllerParams().velocity_estimator == "kinematic"
-    assert ControllerParams.simulator().velocity_estimator == "kinematic"
+    assert ControllerParams().estimators.velocity_estimator == "kinematic"
+    assert ControllerParams.simulator().estimators.velocity_estimator == "kinematic"
     with pytest.raises(ParameterError):
-        ControllerParams(velocity_estimator="magic")
+        ControllerParams().replace(velocity_estimator="magic")
     with pytest.raises(ParameterError):
-        ControllerParams(sea_d_psd=0.0)
+        ControllerParams().replace(sea_d_psd=0.0)
     with pytest.raises(ParameterError):
-        ControllerParams(sea_joint_inertia_kgm2=-1.0)
+        ControllerParams().replace(sea_joint_inertia_kgm2=-1.0)
     with pytest.raises(ParameterError):
-        ControllerParams(sea_delay_ticks=-1)
+        ControllerParams().replace(sea_delay_ticks=-1)
     with pytest.raises(ParameterError):
         SEAKalman(1, 1e-3, inertia_kgm2=0.3, K=K_S, B=B_R, resolution_q_rad=0.0,
                   resolution_theta_rad=RES)
@@ -238,7 +238,7 @@ def test_controller_uses_the_sea_estimate_at_the_sea_joints_only():
     np.testing.assert_array_equal(ctl._vl[[1, 3]], ctl.sea_kf.Xl[:, 1])
     np.testing.assert_array_equal(ctl._ql[[1, 3]], ctl.sea_kf.Xl[:, 0])
     # the hips keep the kinematic filter's latency-predicted velocity
-    L = ctl.params.latency_s
+    L = ctl.params.estimators.latency_s
     kv = ctl.kf._X[1, [0, 2]] + ctl.kf._X[2, [0, 2]] * L
     np.testing.assert_allclose(ctl._vl[[0, 2]], kv, rtol=0, atol=1e-12)
     # the ring holds the last two emitted commands (newest first) of the knees

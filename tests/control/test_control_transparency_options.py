@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from exohil.control import ControllerParams, build_controller
+from exohil.control import ControllerParams, TransparentParams, build_controller
 from exohil.control import _kernels as K
 from exohil.control._baseline import (
     TransparentController,
@@ -77,7 +77,8 @@ def test_kalman_acceleration_of_a_cubic_is_exact_in_both_implementations():
     base = TransparentController(sea, joints, joints, exo_gravity=None, **KAL)
     diff = TransparentController(sea, joints, joints, exo_gravity=None)
     ctl = build_controller("transparent", TwoLinkLeg(legs=1), sea,
-                           params=ControllerParams(transparent_law="torque_loop", **KAL_P))
+                           params=ControllerParams(transparent=TransparentParams(
+                               transparent_law="torque_loop", **KAL_P)))
     f = SensorFrame.zeros(n)
     out = np.zeros(n)
     for k in range(3000):
@@ -144,7 +145,8 @@ def test_tick_with_the_options_is_allocation_free(traced_growth):
     sea = SEAParams()
     joints = tuple(f"j{i}" for i in range(n))
     ctl = build_controller("transparent", dyn, sea,
-                           params=ControllerParams(transparent_law="torque_loop", **KAL_P))
+                           params=ControllerParams(transparent=TransparentParams(
+                               transparent_law="torque_loop", **KAL_P)))
     base = TransparentController(sea, joints, joints,
                                  exo_gravity=lambda q, out: dyn.g(q, out=out),
                                  exo_inverse_dynamics=exo_inverse_dynamics(dyn), **KAL)
@@ -189,7 +191,7 @@ def test_baseline_options_are_checked(kw, match):
 ])
 def test_controller_options_are_checked(kw, match):
     with pytest.raises(ParameterError, match=match):
-        ControllerParams(**kw)
+        ControllerParams().replace(**kw)
 
 
 def test_gain_function_refuses_bad_input():
@@ -213,9 +215,10 @@ def test_options_lower_the_cuff_torque_on_the_simulator():
     assert TRANSPARENT_OPTIONS == {"accel_estimator": "kalman", "torque_rate_cutoff_hz": 100.0}
     assert transparent_variant("kalman")[1].items() <= KAL_P.items()
     p = ControllerParams.simulator()
-    assert (p.transparent_accel_estimator, p.transparent_torque_rate_cutoff_hz) == ("kalman",
-                                                                                100.0)
-    assert ControllerParams().transparent_accel_estimator == "difference"   # class default
+    assert (p.transparent.transparent_accel_estimator,
+            p.transparent.transparent_torque_rate_cutoff_hz) == ("kalman", 100.0)
+    # the class default
+    assert ControllerParams().transparent.transparent_accel_estimator == "difference"
     new = transparency(ds, 1, seconds=8.0, seed=0)
     old = transparency(ds, 1, seconds=8.0, seed=0, transparent="difference")
     assert new["motors_off"] == old["motors_off"]

@@ -73,6 +73,6 @@ def test_cli_control_fallback(tmp_path):
 
 def test_transparent_law_is_checked():
     with pytest.raises(ParameterError, match="transparent_law"):
-        ControllerParams(transparent_law="follow")
+        ControllerParams().replace(transparent_law="follow")
     with pytest.raises(ParameterError, match="transparent_omega_rad_s"):
-        ControllerParams(transparent_omega_rad_s=0.0)
+        ControllerParams().replace(transparent_omega_rad_s=0.0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from exohil.errors import DataError, ParameterError
-from exohil.sim import SimulationLog, conflicts
+from exohil.sim import SimConfig, SimulationLog, conflicts
 from exohil.studies.session import simulate
 
 pytest.importorskip("exohil.dynamics")
@@ -29,8 +29,10 @@ def cohort_file(cohort, tmp_path_factory):
 
 
 def test_transparent_far_below_motors_off_all_joints(cohort):
-    tr = simulate(cohort, 0, "walking", "transparent", seconds=5, seed=1, actuated=ALL)
-    off = simulate(cohort, 0, "walking", "motors_off", seconds=5, seed=1, actuated=ALL)
+    tr = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=5, seed=1, actuated=ALL),
+                  "transparent")
+    off = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=5, seed=1, actuated=ALL),
+                   "motors_off")
     assert tr.metrics["tau_e_rms_nm"] < 0.5 * off.metrics["tau_e_rms_nm"]
     # motors off, the actuators are passive: no net work on the leg over a step
     assert off.metrics["power_per_step_w"] < 0.05
@@ -38,14 +40,14 @@ def test_transparent_far_below_motors_off_all_joints(cohort):
 
 
 def test_transparent_below_motors_off_knees(cohort):
-    tr = simulate(cohort, 0, "walking", "transparent", seconds=5, seed=1)
-    off = simulate(cohort, 0, "walking", "motors_off", seconds=5, seed=1)
+    tr = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=5, seed=1), "transparent")
+    off = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=5, seed=1), "motors_off")
     assert tr.metrics["tau_e_rms_nm"] < 0.85 * off.metrics["tau_e_rms_nm"]
     assert np.all(tr.u[:, [0, 2]] == 0.0)  # hips unactuated
 
 
 def test_noexo_is_the_wearer_alone(cohort):
-    log = simulate(cohort, 0, "walking", "noexo", seconds=4, seed=1)
+    log = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=4, seed=1), "noexo")
     assert np.all(log.tau_spring == 0) and np.all(log.u == 0)
     np.testing.assert_array_equal(log.theta, log.q)
     # the wearer's feed-forward is its own inverse dynamics: it tracks its intent closely
@@ -59,9 +61,12 @@ def test_noexo_is_the_wearer_alone(cohort):
 
 
 def test_determinism_with_a_seed(cohort):
-    a = simulate(cohort, 0, "walking", "transparent", seconds=2, seed=5, conflict="tremor")
-    b = simulate(cohort, 0, "walking", "transparent", seconds=2, seed=5, conflict="tremor")
-    c = simulate(cohort, 0, "walking", "transparent", seconds=2, seed=6, conflict="tremor")
+    a = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=2, seed=5, conflict="tremor"),
+                 "transparent")
+    b = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=2, seed=5, conflict="tremor"),
+                 "transparent")
+    c = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=2, seed=6, conflict="tremor"),
+                 "transparent")
     for name in ("q", "theta", "u", "tau_e", "q_meas", "stance_meas"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert a.conflicts == b.conflicts
@@ -70,7 +75,7 @@ def test_determinism_with_a_seed(cohort):
 
 @pytest.mark.parametrize("task", ["squat", "sit_to_stand", "stair_ascent"])
 def test_other_tasks_run_with_support(cohort, task):
-    log = simulate(cohort, 0, task, "transparent", seconds=3, seed=2)
+    log = simulate(cohort, SimConfig(wearer=0, task=task, seconds=3, seed=2), "transparent")
     assert np.all(np.isfinite(log.q))
     if task in ("squat", "sit_to_stand"):
         s = log.metrics["support_torque_nm"]
@@ -82,8 +87,10 @@ def test_other_tasks_run_with_support(cohort, task):
 
 
 def test_support_torque_takes_over_part_of_the_extensor_effort(cohort):
-    on = simulate(cohort, 0, "squat", "transparent", seconds=7, seed=0, support=True)
-    off = simulate(cohort, 0, "squat", "transparent", seconds=7, seed=0, support=False)
+    on = simulate(cohort, SimConfig(wearer=0, task="squat", seconds=7, seed=0, support=True),
+                  "transparent")
+    off = simulate(cohort, SimConfig(wearer=0, task="squat", seconds=7, seed=0, support=False),
+                   "transparent")
     s = on.metrics["support_torque_nm"]
     assert s > 0 and off.metrics["support_torque_nm"] == 0
     knees = [1, 3]
@@ -94,23 +101,26 @@ def test_support_torque_takes_over_part_of_the_extensor_effort(cohort):
 
 def test_bad_session_input(cohort):
     with pytest.raises(ParameterError, match="unknown conflict kind"):
-        simulate(cohort, 0, "walking", "transparent", seconds=1, conflict="sneeze")
+        simulate(cohort, SimConfig(wearer=0, task="walking", seconds=1, conflict="sneeze"),
+                 "transparent")
     with pytest.raises(ParameterError):
-        simulate(cohort, 0, "walking", "nonsense-mode", seconds=1)
+        simulate(cohort, SimConfig(wearer=0, task="walking", seconds=1), "nonsense-mode")
     with pytest.raises(DataError):
-        simulate(cohort, 3, "walking", "transparent", seconds=1)
+        simulate(cohort, SimConfig(wearer=3, task="walking", seconds=1), "transparent")
     with pytest.raises(ParameterError):
-        simulate(cohort, 0, "walking", "transparent", seconds=-1)
+        simulate(cohort, SimConfig(wearer=0, task="walking", seconds=-1), "transparent")
     with pytest.raises(ParameterError, match="stable limit"):
-        simulate(cohort, 0, "walking", "transparent", seconds=1, dt=0.5, substeps=1)
+        simulate(cohort, SimConfig(wearer=0, task="walking", seconds=1, dt=0.5, substeps=1),
+                 "transparent")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("group", ["asynchronisation", "imbalance", "holding"])
 def test_every_conflict_group_gives_a_labelled_recording(cohort, group, tmp_path):
     seconds = 8.0
-    log = simulate(cohort, 0, "walking", "transparent", seconds=seconds, seed=3,
-                   conflict=group, severity="high")
+    log = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=seconds, seed=3,
+                                     conflict=group, severity="high"),
+                   "transparent")
     (c,) = log.conflicts
     assert c["group"] == ("imbalance" if group == "imbalance" else group)
     assert c["kind"] in conflicts.GROUPS[group]
@@ -149,8 +159,9 @@ def test_make_backend_drives_like_simulate(cohort):
         ctrl.step(be.read(), 1e-3, u)
         be.write(u)
         qs.append(be.plant.state.q)
-    log = simulate(cohort, 0, "walking", "transparent", seconds=3.0, seed=4, conflict="tremor",
-                   controller=TransparentController(be.plant.sea, be.joints))
+    log = simulate(cohort,
+                   SimConfig(wearer=0, task="walking", seconds=3.0, seed=4, conflict="tremor"),
+                   "transparent", controller=TransparentController(be.plant.sea, be.joints))
     np.testing.assert_allclose(np.array(qs), log.q, atol=1e-12)
 
 
@@ -158,14 +169,14 @@ def test_other_modes_forwarded_to_exohil_control(cohort):
     control = pytest.importorskip("exohil.control")
     if not hasattr(control, "build_controller"):
         pytest.skip("exohil.control.build_controller not available")
-    log = simulate(cohort, 0, "walking", "normative", seconds=1.5, seed=0)
+    log = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=1.5, seed=0), "normative")
     assert log.meta["mode"] == "normative"
     assert np.all(np.isfinite(log.u)) and np.any(log.u != 0)
 
 
 def test_mcap_channels_and_schema(cohort, tmp_path):
     from mcap.reader import make_reader
-    log = simulate(cohort, 0, "walking", "transparent", seconds=0.3, seed=0)
+    log = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=0.3, seed=0), "transparent")
     path = tmp_path / "s.mcap"
     log.save_mcap(path)
     with open(path, "rb") as fh:

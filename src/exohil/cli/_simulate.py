@@ -55,7 +55,8 @@ def simulate_cmd(
 ):
     """Simulate a wearer in the exoskeleton and record every signal to MCAP."""
     from exohil.data import Dataset
-    from exohil.studies.session import simulate
+    from exohil.sim import SimConfig
+    from exohil.studies.session import ControlSetup, simulate
 
     if actuated not in ACTUATED:
         raise ParameterError(f"--actuated must be one of {', '.join(ACTUATED)}, got "
@@ -74,10 +75,11 @@ def simulate_cmd(
     ds = Dataset.load(cohort)
     n_steps = int(round(seconds / 1e-3))
     with progress_bar("simulating", n_steps, enabled=show_progress(json_out)) as advance:
-        log = simulate(ds, _wearer_arg(wearer), task, mode, conflict=conflict,
-                       severity=severity, seconds=seconds, seed=seed, noise=noise,
-                       actuated=ACTUATED[actuated], progress=advance,
-                       transparent_options=opts, control_params=params)
+        config = SimConfig(wearer=_wearer_arg(wearer), task=task, conflict=conflict,
+                           severity=severity, seconds=seconds, seed=seed, noise=noise,
+                           actuated=ACTUATED[actuated])
+        log = simulate(ds, config, mode, progress=advance,
+                       control=ControlSetup(params=params, transparent_options=opts))
     write_s = None
     if out is not None:
         t0 = time.perf_counter()

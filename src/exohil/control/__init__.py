@@ -6,6 +6,14 @@ nothing else: this package never imports the simulator, the learned modules or t
 """
 
 from exohil.control._baseline import JointPD, TransparentController, ZeroTorque
+from exohil.control._choices import (
+                                        AccelEstimator,
+                                        DobGain,
+                                        Mode,
+                                        TransparentLaw,
+                                        VelocityEstimator,
+                                        check_choice,
+)
 from exohil.control._controller import (
                                         FAULT_INVALID,
                                         FAULT_JOINT,
@@ -30,8 +38,13 @@ from exohil.control._observer import DisturbanceObserver, observer_gain_scalar, 
 from exohil.control._params import (
                                         MODES,
                                         ControllerParams,
+                                        EstimatorParams,
+                                        ImpedanceParams,
+                                        ObserverParams,
                                         SafetyParams,
+                                        SEALoopParams,
                                         SEASpec,
+                                        TransparentParams,
                                         boundary_layer_eigenvalues,
                                         damping_ratio,
                                         sea_spec,
@@ -42,7 +55,10 @@ from exohil.control._weighting import ScoreScaling, WeightParams, calibrate_scor
 from exohil.control.metrics import closed_loop_metrics
 
 __all__ = [
-    "MODES", "ControllerParams", "SafetyParams", "SEASpec", "sea_spec",
+    "MODES", "Mode", "DobGain", "TransparentLaw", "AccelEstimator", "VelocityEstimator",
+    "check_choice",
+    "ControllerParams", "ImpedanceParams", "ObserverParams", "EstimatorParams",
+    "SEALoopParams", "TransparentParams", "SafetyParams", "SEASpec", "sea_spec",
     "ImpedanceController", "build_controller", "check_mode", "fault_names",
     "FAULT_INVALID", "FAULT_STALE", "FAULT_JOINT", "FAULT_SPEED", "FAULT_OUTPUT",
     "FAULT_REFERENCE", "FAULT_NAMES",

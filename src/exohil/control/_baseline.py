@@ -24,19 +24,19 @@ the motor damping (friction compensation), ``B qddot`` the rotor inertia (the ma
 wearer feels with the motors off). Defaults: ``omega = 120 rad/s``, ``zeta = 0.7``.
 Velocities and accelerations are estimated from the quantised encoders by finite differences
 and first-order low-pass filters (``velocity_cutoff_hz`` 40 Hz, ``accel_cutoff_hz`` 15 Hz;
-:func:`exohil.sim.simulate` uses 50 Hz when only the knees are actuated: on wearer 0
-walking the knees' cuff torque RMS then falls from 1.05 N*m to 0.67, 4.7x below motors
-off instead of 3.0x, while with the hips actuated too 50 Hz is worse, 1.9x instead of 6.8x
-in the simulator's tau_e, the hips' ``B qddot`` term amplifying the noise).
+the simulator's sessions (:func:`exohil.studies.session.controller_for`) use 50 Hz when only
+the knees are actuated: on wearer 0 walking the knees' cuff torque RMS then falls from
+1.05 N*m to 0.67, 4.7x below motors off instead of 3.0x, while with the hips actuated too
+50 Hz is worse, 1.9x instead of 6.8x in the simulator's tau_e, the hips' ``B qddot`` term
+amplifying the noise).
 Opt-in estimator (``accel_estimator="kalman"``, default ``"difference"``): the joint's
 velocity and acceleration from a steady-state Kalman filter of a constant-jerk model (states
 ``q, qd, qdd, dddot q``, white snap of spectral density ``snap_psd``; measurement variance
 ``resolution_rad**2 (1/12 + noise_counts**2)``, gains from the discrete Riccati equation,
 :func:`constant_jerk_gains`) instead of the two cascaded first-order filters. Reason (found
-by splitting the residual cuff torque by band, docs/control.md "Where the transparent
-cuff torque comes from"): the cascade's acceleration lags the gait by ~8 ms (the 0-5 Hz
-band) and passes the encoder's quantisation at 22-60 Hz through ``B qdd``; the constant-jerk
-filter has less lag for the same noise. ``torque_rate_cutoff_hz`` (default None = the
+by splitting the residual cuff torque by band, docs/results/control.md): the cascade's
+acceleration lags the gait by ~8 ms (the 0-5 Hz band) and passes the encoder's quantisation
+at 22-60 Hz through ``B qdd``; the constant-jerk filter has less lag for the same noise. ``torque_rate_cutoff_hz`` (default None = the
 velocity corner) sets the corner of the torque error's filtered difference ``edot`` on its
 own: with the Kalman acceleration a faster one (100-200 Hz) helps, with the difference
 estimator it does not.
@@ -52,6 +52,7 @@ import math
 
 import numpy as np
 
+from exohil.control._choices import AccelEstimator, check_choice
 from exohil.errors import ParameterError
 from exohil.interfaces import Controller, SensorFrame
 
@@ -59,8 +60,9 @@ __all__ = ["TransparentController", "JointPD", "ZeroTorque", "constant_jerk_gain
            "constant_jerk_process_noise", "constant_jerk_transition", "ACCEL_ESTIMATORS"]
 
 #: acceleration estimators of :class:`TransparentController` (and of the controller's
-#: compiled torque loop, ``ControllerParams.transparent_accel_estimator``)
-ACCEL_ESTIMATORS: tuple[str, ...] = ("difference", "kalman")
+#: compiled torque loop, ``TransparentParams.transparent_accel_estimator``): the values of
+#: :class:`~exohil.control.AccelEstimator`
+ACCEL_ESTIMATORS: tuple[str, ...] = tuple(m.value for m in AccelEstimator)
 
 
 def constant_jerk_process_noise(dt: float, snap_psd: float) -> np.ndarray:
@@ -160,7 +162,7 @@ class TransparentController(Controller):
         the simulator's 2048-line quadrature encoders with 0.3 counts.
     torque_rate_cutoff_hz : float or None
         Corner of the filtered difference of the torque error ``e`` (``edot``); None (the
-        default) = ``velocity_cutoff_hz``, the earlier law.
+        default) = ``velocity_cutoff_hz``.
     """
 
     def __init__(self, sea, joints, actuated=("knee_l", "knee_r"), *, exo_gravity=None,
@@ -183,9 +185,7 @@ class TransparentController(Controller):
                 and math.isfinite(torque_rate_cutoff_hz) and torque_rate_cutoff_hz > 0):
             raise ParameterError(f"torque_rate_cutoff_hz must be None or finite and > 0, got "
                                  f"{torque_rate_cutoff_hz!r}")
-        if accel_estimator not in ACCEL_ESTIMATORS:
-            raise ParameterError(f"accel_estimator must be one of {ACCEL_ESTIMATORS}, got "
-                                 f"{accel_estimator!r}")
+        accel_estimator = check_choice(AccelEstimator, accel_estimator, "accel_estimator")
         self.sea = sea
         self.joints = tuple(joints)
         self.actuated = tuple(actuated)
@@ -200,7 +200,7 @@ class TransparentController(Controller):
         self.accel_estimator = accel_estimator
         self.snap_psd = float(snap_psd)
         self.meas_var = float(resolution_rad) ** 2 * (1.0 / 12.0 + float(noise_counts) ** 2)
-        self._kal = accel_estimator == "kalman"
+        self._kal = accel_estimator == AccelEstimator.KALMAN
         self._X = np.zeros((4, n))          # constant-jerk Kalman state [q, qd, qdd, qddd]
         self._Xp = np.zeros((4, n))
         self._kx = np.zeros((4, n))

@@ -21,9 +21,11 @@ import math
 import numpy as np
 
 from exohil.control import _kernels as K
+from exohil.control._choices import AccelEstimator, Mode, TransparentLaw, VelocityEstimator
+from exohil.control._choices import check_choice as _check_choice
 from exohil.control._filters import KinematicKalman, polynomial_kalman_gains
 from exohil.control._observer import DisturbanceObserver
-from exohil.control._params import MODES, ControllerParams, SEASpec, sea_spec
+from exohil.control._params import ControllerParams, SEASpec, sea_spec
 from exohil.control._references import ConstantReference, CycleReference, Reference
 from exohil.control._sea_estimator import SEAKalman
 from exohil.control._weighting import weight_scalar
@@ -43,9 +45,10 @@ FAULT_NAMES = {FAULT_INVALID: "invalid_frame", FAULT_STALE: "stale_sensor",
                FAULT_JOINT: "joint_limit", FAULT_SPEED: "speed_limit",
                FAULT_OUTPUT: "nonfinite_output", FAULT_REFERENCE: "nonfinite_reference"}
 
-_MODE_CODE = {m: i for i, m in enumerate(MODES)}
-_TRANSPARENT = 0
-_FIXED = 3
+_MODE_LIST: tuple[Mode, ...] = tuple(Mode)
+_MODE_CODE = {m: i for i, m in enumerate(_MODE_LIST)}
+_TRANSPARENT = _MODE_CODE[Mode.TRANSPARENT]
+_FIXED = _MODE_CODE[Mode.FIXED_IMPEDANCE]
 
 
 def fault_names(code: int) -> list[str]:
@@ -53,11 +56,10 @@ def fault_names(code: int) -> list[str]:
     return [name for bit, name in FAULT_NAMES.items() if code & bit]
 
 
-def check_mode(mode: str) -> str:
-    """Return ``mode`` if it is one of :data:`MODES`, else raise ParameterError."""
-    if mode not in _MODE_CODE:
-        raise ParameterError(f"unknown control mode {mode!r}; use one of {', '.join(MODES)}")
-    return mode
+def check_mode(mode: str | Mode) -> Mode:
+    """``mode`` (a :class:`Mode` or its value) as a :class:`Mode`, else ParameterError
+    listing the modes."""
+    return _check_choice(Mode, mode, "control mode")
 
 
 class ImpedanceController(Controller):
@@ -80,19 +82,22 @@ class ImpedanceController(Controller):
     joints ``velocity_estimator="sea_model"`` takes ``q, qd`` from the SEA-model filter,
     :class:`exohil.control._sea_estimator.SEAKalman`, instead), ``d/dt[...]``
     a filtered derivative (time constant ``deriv_T_s``; dropped when ``qdd_r_rate_term`` is
-    False), ``1/w`` uses the floored ``w``; ``C_d, K_d, K_z, K_v, B`` diagonal. Options:
-    ``+ D theta_dot`` (``motor_damping``) and ``u_f`` relative to ``c d/dt(u_s)/K``
-    (``uf_rate_ff``) or on its high-passed rate (``uf_highpass_rad_s``), see
-    :class:`ControllerParams`.
+    False), ``1/w`` uses the floored ``w``; ``C_d, K_d, K_z, K_v, B`` diagonal. Options
+    (:class:`~exohil.control.SEALoopParams`): ``+ D theta_dot`` (``motor_damping``) and
+    ``u_f`` relative to ``c d/dt(u_s)/K`` (``uf_rate_ff``) or on its high-passed rate
+    (``uf_highpass_rad_s``).
 
-    Transparent mode (zero impedance; not an equation of the paper, which only names it):
+    Transparent mode (zero impedance; not an equation of the paper, which only names it),
+    with ``transparent_law="feedforward"`` (:class:`~exohil.control.TransparentParams`):
 
     .. math:: u_s = g(q) + C(q, \\dot q)\\dot q + k_t\\hat\\tau_e
               + a_{ff}(M + B)\\hat{\\ddot q}
 
     so the quasi-steady-state system (eq. substitute_SP4sec) becomes
     ``(M + B) qdd = (1 + k_t) tau_e`` (for ``a_ff = 0``): the inertia the wearer feels is
-    divided by ``1 + k_t`` and gravity/Coriolis are compensated.
+    divided by ``1 + k_t`` and gravity/Coriolis are compensated. With
+    ``transparent_law="torque_loop"`` it is the SEA torque loop of
+    :class:`~exohil.control.TransparentController` to the exo links' inverse dynamics.
 
     Parameters
     ----------
@@ -101,8 +106,8 @@ class ImpedanceController(Controller):
     params : ControllerParams
     reference : Reference, optional
         Needed by the impedance modes; transparent mode ignores it.
-    mode : str
-        One of :data:`MODES`.
+    mode : Mode or str
+        One of :class:`Mode` (its values are :data:`MODES`).
     dt : float
         Nominal tick (s) for the estimators' gains (another ``dt`` is accepted per tick).
     actuated : sequence of str, optional
@@ -114,13 +119,13 @@ class ImpedanceController(Controller):
     q_d, qd_d, qdd_d : array (n,) (views of the reference buffer)
     w : float
     fault : int (bit mask, see :func:`fault_names`)
-    active_mode : str
+    mode, active_mode : Mode
     n_saturated : int
         Ticks on which the torque limit clipped the command.
     """
 
     def __init__(self, dynamics: Dynamics, sea=None, params: ControllerParams | None = None,
-                 reference: Reference | None = None, mode: str = "normative",
+                 reference: Reference | None = None, mode: str | Mode = Mode.NORMATIVE,
                  dt: float = 1e-3, actuated=None):
         if not isinstance(dynamics, Dynamics):
             raise ParameterError(f"dynamics must be an exohil.dynamics.Dynamics, got "
@@ -140,12 +145,13 @@ class ImpedanceController(Controller):
         self._W = W = np.zeros((K.N_W, n))
         self._P = P = np.zeros(K.N_P)
         self.Cd = V[K.V_CD]
-        self.Cd[:] = p.diag("C_d", n)
-        self.Kd = p.diag("K_d", n)
+        imp, est, sl, tr = p.impedance, p.estimators, p.sea_loop, p.transparent
+        self.Cd[:] = imp.diag("C_d", n)
+        self.Kd = imp.diag("K_d", n)
         self.Kz = V[K.V_KZ]
-        self.Kz[:] = p.diag("K_z", n)
+        self.Kz[:] = imp.diag("K_z", n)
         self.Kv = V[K.V_KV]
-        self.Kv[:] = p.kv_vector(self.sea)
+        self.Kv[:] = sl.kv_vector(self.sea)
         self.lam = V[K.V_LAM]
         np.divide(self.Kd, self.Cd, out=self.lam)
         if actuated is None:
@@ -163,9 +169,9 @@ class ImpedanceController(Controller):
         self._act[:] = act
         self._pas = V[K.V_PAS]
         np.subtract(1.0, self._act, out=self._pas)
-        self._inv_w_nom = 1.0 / p.weight.w_nominal
-        self._w_dm = (p.weight.w_nominal if p.w_min_derivative is None
-                      else float(p.w_min_derivative))
+        self._inv_w_nom = 1.0 / imp.weight.w_nominal
+        self._w_dm = (imp.weight.w_nominal if imp.w_min_derivative is None
+                      else float(imp.w_min_derivative))
         self.Bv = V[K.V_B]
         self.Bv[:] = self.sea.B
         s = p.safety
@@ -186,33 +192,33 @@ class ImpedanceController(Controller):
         np.divide(1.0, self.sea.K, out=self._K_inv)
         # estimators
         # one Kalman bank, channels: [q for the law | q for the DOB | spring deflection]
-        res_q = resolution_rad(p.encoder_lines)
+        res_q = resolution_rad(est.encoder_lines)
         # the transparent torque loop's opt-in constant-jerk Kalman (measurement variance)
-        self._tr_meas_var = res_q ** 2 * (1.0 / 12.0 + p.transparent_noise_counts ** 2)
+        self._tr_meas_var = res_q ** 2 * (1.0 / 12.0 + tr.transparent_noise_counts ** 2)
         self._tr_gains_nominal = None
-        if p.transparent_accel_estimator == "kalman":
-            self._tr_gains_nominal = polynomial_kalman_gains(dt, p.transparent_snap_psd,
+        if tr.transparent_accel_estimator == AccelEstimator.KALMAN:
+            self._tr_gains_nominal = polynomial_kalman_gains(dt, tr.transparent_snap_psd,
                                                              self._tr_meas_var, 4)
-        psd_dob = p.jerk_psd if p.dob_jerk_psd is None else p.dob_jerk_psd
+        psd_dob = est.jerk_psd if p.observer.dob_jerk_psd is None else p.observer.dob_jerk_psd
         self.kf = KinematicKalman(
             3 * n, dt,
-            resolution_rad=np.repeat([res_q, res_q, p.deflection_resolution_rad], n),
-            jerk_psd=np.repeat([p.jerk_psd, psd_dob, p.deflection_jerk_psd], n))
+            resolution_rad=np.repeat([res_q, res_q, est.deflection_resolution_rad], n),
+            jerk_psd=np.repeat([est.jerk_psd, psd_dob, est.deflection_jerk_psd], n))
         self._meas = np.zeros(3 * n)
         X = self.kf._X
         self.q_hat, self.qd_hat, self.qdd_hat = X[0, :n], X[1, :n], X[2, :n]
         self._q_dob, self._qd_dob = X[0, n:2 * n], X[1, n:2 * n]
         self._defl_hat, self._defl_rate = X[0, 2 * n:], X[1, 2 * n:]
         # the law's angle/velocity, predicted over the known latency (copies when 0)
-        self._L = float(p.latency_s)
+        self._L = float(est.latency_s)
         self._ql, self._vl = W[K.W_QL], W[K.W_VL]
-        self.dob = DisturbanceObserver(dynamics, beta=p.beta, gain=p.dob_gain)
+        self.dob = DisturbanceObserver(dynamics, beta=p.observer.beta, gain=p.observer.dob_gain)
         # opt-in SEA-model estimator of the law's angle / velocity at the SEA joints
         self.sea_kf = None
         self._Xlaw = None
-        if p.velocity_estimator == "sea_model":
+        if est.velocity_estimator == VelocityEstimator.SEA_MODEL:
             self.sea_kf = self._build_sea_estimator(p, act, dt, res_q)
-            if p.sea_deflection_rate:
+            if est.sea_deflection_rate:
                 self._Xlaw = np.zeros_like(self.kf._X)
         # buffers
         self._ref = np.zeros((3, n))
@@ -229,24 +235,24 @@ class ImpedanceController(Controller):
         P[K.P_L] = self._L
         P[K.P_QDLIM] = self.qd_limit
         P[K.P_ALL_ACT] = float(self._all_act)
-        P[K.P_SCALE_KZ] = float(p.scale_K_z_with_w)
+        P[K.P_SCALE_KZ] = float(imp.scale_K_z_with_w)
         P[K.P_INV_WNOM] = self._inv_w_nom
-        P[K.P_KG] = p.k_g
-        P[K.P_SCALE_KG] = float(p.scale_k_g_with_w)
-        P[K.P_PHIZ] = p.phi_z
-        P[K.P_RATE_TERM] = float(p.qdd_r_rate_term)
-        P[K.P_KT] = p.transparent_gain
-        P[K.P_AFF] = p.transparent_accel_ff
-        P[K.P_UF_FF] = p.uf_rate_ff
-        P[K.P_HP_ON] = float(p.uf_highpass_rad_s > 0)
-        P[K.P_DAMP] = p.motor_damping
+        P[K.P_KG] = imp.k_g
+        P[K.P_SCALE_KG] = float(imp.scale_k_g_with_w)
+        P[K.P_PHIZ] = imp.phi_z
+        P[K.P_RATE_TERM] = float(imp.qdd_r_rate_term)
+        P[K.P_KT] = tr.transparent_gain
+        P[K.P_AFF] = tr.transparent_accel_ff
+        P[K.P_UF_FF] = sl.uf_rate_ff
+        P[K.P_HP_ON] = float(sl.uf_highpass_rad_s > 0)
+        P[K.P_DAMP] = sl.motor_damping
         P[K.P_WALL_K] = s.wall_stiffness
         P[K.P_WALL_D] = s.wall_damping
         P[K.P_SWITCH_S] = p.switch_s
-        P[K.P_TR_LOOP] = float(p.transparent_law == "torque_loop")
-        P[K.P_TR_OMEGA] = p.transparent_omega_rad_s
-        P[K.P_TR_ZETA] = p.transparent_zeta
-        P[K.P_TR_KAL] = float(p.transparent_accel_estimator == "kalman")
+        P[K.P_TR_LOOP] = float(tr.transparent_law == TransparentLaw.TORQUE_LOOP)
+        P[K.P_TR_OMEGA] = tr.transparent_omega_rad_s
+        P[K.P_TR_ZETA] = tr.transparent_zeta
+        P[K.P_TR_KAL] = float(tr.transparent_accel_estimator == AccelEstimator.KALMAN)
         self._coef_dt = -1.0
         # state
         self.reference = reference
@@ -256,8 +262,8 @@ class ImpedanceController(Controller):
         self.fault = 0
         self.n_saturated = 0
         self.score_raw = 0.0
-        self._w_score = weight_scalar(p.score_scaling.apply_scalar(0.0), p.weight)
-        self.w = p.weight.w_nominal
+        self._w_score = weight_scalar(imp.score_scaling.apply_scalar(0.0), imp.weight)
+        self.w = imp.weight.w_nominal
         self._pending = True
         self._ramp_t = 0.0
         self._t_last = -math.inf
@@ -274,21 +280,22 @@ class ImpedanceController(Controller):
         ``M_j`` = ``sea_joint_inertia_kgm2`` or the model's diagonal at ``q = 0`` (clipped to
         the range), the SEA's K, B, envelope, ``D = motor_damping``, horizon ``latency_s``."""
         idx = np.flatnonzero(act).astype(np.int64)
-        if p.sea_joint_inertia_kgm2 is None:
+        est = p.estimators
+        if est.sea_joint_inertia_kgm2 is None:
             q0 = np.clip(np.zeros(self.n), self.q_min, self.q_max)
             Mj = np.diag(np.asarray(self.dyn.M(q0), dtype=float))[idx]
         else:
-            Mj = p.diag("sea_joint_inertia_kgm2", self.n)[idx]
+            Mj = est.diag("sea_joint_inertia_kgm2", self.n)[idx]
         f = SEAKalman(idx.size, dt, inertia_kgm2=Mj, K=self.sea.K[idx], B=self.sea.B[idx],
-                      D=p.motor_damping, resolution_q_rad=res_q,
-                      resolution_theta_rad=(p.deflection_resolution_rad
-                                            if p.sea_theta_resolution_rad is None
-                                            else p.sea_theta_resolution_rad),
-                      noise_counts=p.sea_noise_counts, d_psd=p.sea_d_psd,
-                      motor_psd=p.sea_motor_psd, joint_psd=p.sea_joint_psd,
-                      delay_ticks=int(p.sea_delay_ticks), horizon_s=self._L,
+                      D=p.sea_loop.motor_damping, resolution_q_rad=res_q,
+                      resolution_theta_rad=(est.deflection_resolution_rad
+                                            if est.sea_theta_resolution_rad is None
+                                            else est.sea_theta_resolution_rad),
+                      noise_counts=est.sea_noise_counts, d_psd=est.sea_d_psd,
+                      motor_psd=est.sea_motor_psd, joint_psd=est.sea_joint_psd,
+                      delay_ticks=int(est.sea_delay_ticks), horizon_s=self._L,
                       torque_limit=self.sea.torque_limit[idx],
-                      speed_limit=self.sea.speed_limit[idx], envelope=p.sea_envelope)
+                      speed_limit=self.sea.speed_limit[idx], envelope=est.sea_envelope)
         f.idx = idx
         return f
 
@@ -311,22 +318,22 @@ class ImpedanceController(Controller):
 
     def _set_coefficients(self, dt: float) -> None:
         """dt-dependent coefficients of the filters (fixed-rate loops: once)."""
-        p = self.params
+        imp, sl, tr = self.params.impedance, self.params.sea_loop, self.params.transparent
         P = self._P
-        P[K.P_DT_DM_A] = 1.0 - math.exp(-dt / p.deriv_T_s)
-        P[K.P_DU_A] = 1.0 - math.exp(-dt / p.uf_rate_T_s)
-        P[K.P_HP_A] = (1.0 - math.exp(-dt * p.uf_highpass_rad_s)
-                       if p.uf_highpass_rad_s > 0 else 0.0)
-        P[K.P_TR_AV] = 1.0 - math.exp(-2.0 * math.pi * p.transparent_velocity_cutoff_hz * dt)
-        P[K.P_TR_AA] = 1.0 - math.exp(-2.0 * math.pi * p.transparent_accel_cutoff_hz * dt)
-        fe = p.transparent_torque_rate_cutoff_hz
+        P[K.P_DT_DM_A] = 1.0 - math.exp(-dt / imp.deriv_T_s)
+        P[K.P_DU_A] = 1.0 - math.exp(-dt / sl.uf_rate_T_s)
+        P[K.P_HP_A] = (1.0 - math.exp(-dt * sl.uf_highpass_rad_s)
+                       if sl.uf_highpass_rad_s > 0 else 0.0)
+        P[K.P_TR_AV] = 1.0 - math.exp(-2.0 * math.pi * tr.transparent_velocity_cutoff_hz * dt)
+        P[K.P_TR_AA] = 1.0 - math.exp(-2.0 * math.pi * tr.transparent_accel_cutoff_hz * dt)
+        fe = tr.transparent_torque_rate_cutoff_hz
         P[K.P_TR_AE] = (P[K.P_TR_AV] if fe is None
                         else 1.0 - math.exp(-2.0 * math.pi * fe * dt))
         if P[K.P_TR_KAL] != 0.0:
             # the torque loop's constant-jerk Kalman gains at this dt (the tick never
             # raises: if the Riccati equation fails at an odd dt, the nominal dt's gains)
             try:
-                k = polynomial_kalman_gains(dt, p.transparent_snap_psd, self._tr_meas_var, 4)
+                k = polynomial_kalman_gains(dt, tr.transparent_snap_psd, self._tr_meas_var, 4)
             except (ParameterError, ValueError, ArithmeticError, np.linalg.LinAlgError):
                 k = self._tr_gains_nominal
             P[K.P_TR_K0:K.P_TR_K3 + 1] = k
@@ -335,7 +342,7 @@ class ImpedanceController(Controller):
     # ------------------------------------------------------------------ configuration
     def _check_reference(self, mode: int, ref) -> None:
         if mode != _TRANSPARENT and ref is None:
-            raise ParameterError(f"mode {MODES[mode]!r} needs a reference (q_d source): "
+            raise ParameterError(f"mode '{_MODE_LIST[mode]}' needs a reference (q_d source): "
                                  "pass reference=(a Reference, a posture or a mean cycle)")
         if ref is not None:
             if not (hasattr(ref, "evaluate") and hasattr(ref, "reset")):
@@ -345,16 +352,16 @@ class ImpedanceController(Controller):
                 raise ParameterError(f"reference has {ref.n} joints, the dynamics {self.n}")
 
     @property
-    def mode(self) -> str:
+    def mode(self) -> Mode:
         """The requested mode."""
-        return MODES[self._req_mode]
+        return _MODE_LIST[self._req_mode]
 
     @property
-    def active_mode(self) -> str:
+    def active_mode(self) -> Mode:
         """The mode actually running (transparent while a fault is latched)."""
-        return MODES[self._active]
+        return _MODE_LIST[self._active]
 
-    def set_mode(self, mode: str) -> None:
+    def set_mode(self, mode: str | Mode) -> None:
         """Switch mode; the torque is blended over ``switch_s`` (bumpless)."""
         code = _MODE_CODE[check_mode(mode)]
         self._check_reference(code, self.reference)
@@ -376,10 +383,12 @@ class ImpedanceController(Controller):
         self._pending = True
 
     def set_score(self, s_raw: float) -> None:
-        """The detector's latest raw anomaly score (mapped by ``params.score_scaling``)."""
+        """The detector's latest raw anomaly score (mapped by
+        ``params.impedance.score_scaling``)."""
         self.score_raw = float(s_raw)
-        self._w_score = weight_scalar(self.params.score_scaling.apply_scalar(self.score_raw),
-                                      self.params.weight)
+        imp = self.params.impedance
+        self._w_score = weight_scalar(imp.score_scaling.apply_scalar(self.score_raw),
+                                      imp.weight)
 
     def clear_faults(self) -> None:
         """Unlatch faults and return to the requested mode (bumpless)."""
@@ -424,9 +433,10 @@ class ImpedanceController(Controller):
         self._P[K.P_TR_STARTED] = 0.0
         if self.reference is not None:
             self.reference.reset(frame)
-        self.w = (self.params.fixed_w if self._req_mode == _FIXED
-                  else weight_scalar(self.params.score_scaling.apply_scalar(self.score_raw),
-                                     self.params.weight))
+        imp = self.params.impedance
+        self.w = (imp.fixed_w if self._req_mode == _FIXED
+                  else weight_scalar(imp.score_scaling.apply_scalar(self.score_raw),
+                                     imp.weight))
         self._u_last[:] = 0.0
         self._pending = True
         self._ramp_t = 0.0
@@ -530,7 +540,7 @@ class ImpedanceController(Controller):
             # the compiled tick takes float64 (a copy: allocates, only for such frames)
             q, tau_s, theta = (np.ascontiguousarray(x, dtype=np.float64)
                                for x in (q, tau_s, theta))
-        p = self.params
+        imp = self.params.impedance
         P = self._P
         if dt != self._coef_dt:
             self._set_coefficients(dt)
@@ -564,10 +574,10 @@ class ImpedanceController(Controller):
         # ---- 3. weight
         if dt != self._w_dt:
             self._w_dt = dt
-            self._w_a = 1.0 - math.exp(-dt / p.w_tau_s) if p.w_tau_s > 0 else 1.0
-        w_t = p.fixed_w if self._req_mode == _FIXED else self._w_score
+            self._w_a = 1.0 - math.exp(-dt / imp.w_tau_s) if imp.w_tau_s > 0 else 1.0
+        w_t = imp.fixed_w if self._req_mode == _FIXED else self._w_score
         self.w += self._w_a * (w_t - self.w)
-        w = self.w if self.w > p.weight.w_floor else p.weight.w_floor
+        w = self.w if self.w > imp.weight.w_floor else imp.weight.w_floor
         # ---- 4. reference
         ref = self._ref
         if self.reference is not None:
@@ -619,7 +629,7 @@ def _as_reference(reference, n: int, period_s: float, follow_heel_strikes: bool,
                          f"(n_samples, n) with n = {n}; got shape {a.shape}")
 
 
-def build_controller(mode: str, dynamics: Dynamics, sea=None, *, reference=None,
+def build_controller(mode: str | Mode, dynamics: Dynamics, sea=None, *, reference=None,
                      params: ControllerParams | None = None, dt: float = 1e-3,
                      cycle_period_s: float = 1.0, follow_heel_strikes: bool = True,
                      actuated=None, heel_strike_delay_s: float = 0.0,
@@ -628,7 +638,7 @@ def build_controller(mode: str, dynamics: Dynamics, sea=None, *, reference=None,
 
     Parameters
     ----------
-    mode : str
+    mode : Mode or str
         transparent, normative, optimised or fixed_impedance.
     dynamics : Dynamics
     sea : SEA parameters (object or mapping; see :func:`sea_spec`)
@@ -646,17 +656,14 @@ def build_controller(mode: str, dynamics: Dynamics, sea=None, *, reference=None,
         For a cycle given as an array: the heel-strike detection's known delay (s), see
         :class:`CycleReference`.
     **overrides
-        Fields of :class:`ControllerParams` (e.g. ``beta=100``, ``K_v=1e-3``).
+        Groups or fields of :class:`ControllerParams`, as in :meth:`ControllerParams.replace`
+        (e.g. ``beta=100``, ``K_v=1e-3``).
     """
-    check_mode(mode)
+    mode = check_mode(mode)
     p = ControllerParams() if params is None else params
-    if overrides:
-        bad = [k for k in overrides if k not in ControllerParams.__dataclass_fields__]
-        if bad:
-            raise ParameterError(f"unknown controller parameter(s) {bad}; known: "
-                                 f"{', '.join(ControllerParams.__dataclass_fields__)}")
-        import dataclasses
-        p = dataclasses.replace(p, **overrides)
+    if not isinstance(p, ControllerParams):
+        raise ParameterError(f"params must be a ControllerParams, got {type(p).__name__}")
+    p = p.replace(**overrides)
     ref = _as_reference(reference, dynamics.n, cycle_period_s, follow_heel_strikes,
                         heel_strike_delay_s)
     return ImpedanceController(dynamics, sea, p, reference=ref, mode=mode, dt=dt,

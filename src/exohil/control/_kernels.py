@@ -1,13 +1,12 @@
 """Compiled kernels of the 1 kHz control tick: the one implementation of the estimators, the
 DOB update and the control law of :class:`~exohil.control.ImpedanceController`.
 
-The step was ~80 numpy calls on arrays of 2-12 elements, each costing more in call overhead
-than in arithmetic. These functions are written as plain scalar loops and compiled with numba
+The tick works on arrays of 2-12 elements, where numpy's call overhead costs more than the
+arithmetic. These functions are written as plain scalar loops and compiled with numba
 (``cache=True``: compiled once per machine, then loaded from ``__pycache__``). Without numba
 the same functions run as interpreted Python (correct, about 20x slower); nothing else
-changes. Every floating-point operation keeps the order of the numpy code it replaced, so
-the commands agree with it to rounding (tests/test_control_fast.py compares them with a
-recording of the numpy implementation).
+changes. tests/control/test_control_fast.py checks the commands against a recorded
+reference (tests/fixtures/control_step_reference.npz) and the tick for allocations.
 
 Layout of the packed buffers (rows of 2-D arrays, so one argument carries many vectors):
 
@@ -555,7 +554,7 @@ def law_step(M, C, g, th, X, ref, MB, V, W, P, dt, out):  # noqa: N803
 
 
 # ---------------------------------------------------------------- SEA-model estimator
-# (exohil.control._sea_estimator.SEAKalman; ControllerParams(velocity_estimator="sea_model"))
+# (exohil.control._sea_estimator.SEAKalman; EstimatorParams(velocity_estimator="sea_model"))
 # Per SEA joint c: state X[c] = [q, qd, theta, theta_dot, d] (5,), transition Phi[c] (5, 5)
 # and input column Gam[c] (5,) of one tick, the same for the fraction of a tick at the end
 # of the latency prediction (PhiF, GamF), steady-state gain Kg[c] (5, 2) for the
@@ -683,7 +682,7 @@ def sea_estimate(Phi, Gam, Kg, PhiF, GamF, X, Xl, Xp, ring, env, q, theta, idx, 
 def sea_law_state(X, Xlaw, Xl, idx, n):  # noqa: N803
     """The kinematic filters' state ``X`` (3, 3n) copied into ``Xlaw`` with eq. uf's
     deflection rate (row 1, columns ``2n + idx``) replaced by the SEA model's
-    ``theta_dot - qd`` at the latency horizon (``ControllerParams.sea_deflection_rate``)."""
+    ``theta_dot - qd`` at the latency horizon (``EstimatorParams.sea_deflection_rate``)."""
     for i in range(X.shape[0]):
         for j in range(X.shape[1]):
             Xlaw[i, j] = X[i, j]

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from exohil.control import _kernels as _K
+from exohil.control._choices import DobGain, check_choice
 from exohil.dynamics import Dynamics
 from exohil.errors import ParameterError
 
@@ -103,7 +104,7 @@ class DisturbanceObserver:
         Rigid-body model (robot side, eq. dynRobot); provides ``M, C, g, sigma_1, sigma_2``.
     beta : float
         Convergence-rate constant of ``A``.
-    gain : {"paper", "per_joint"}
+    gain : DobGain or {"paper", "per_joint"}
 
     Attributes
     ----------
@@ -113,20 +114,20 @@ class DisturbanceObserver:
         Diagonal of ``A^{-1}`` (all equal for ``gain="paper"``).
     """
 
-    def __init__(self, dynamics: Dynamics, beta: float = 200.0, gain: str = "paper"):
+    def __init__(self, dynamics: Dynamics, beta: float = 200.0,
+                 gain: DobGain | str = DobGain.PAPER):
         self.dyn = dynamics
         self.n = n = dynamics.n
         self.beta = float(beta)
         if not (math.isfinite(self.beta) and self.beta > 0):
             raise ParameterError(f"DOB beta must be finite and > 0, got {beta}")
         s1, s2 = float(dynamics.sigma_1), float(dynamics.sigma_2)
-        if gain == "paper":
+        gain = check_choice(DobGain, gain, "DOB gain")
+        if gain == DobGain.PAPER:
             self.a = np.full(n, observer_gain_scalar(s1, s2, self.beta))
-        elif gain == "per_joint":
+        else:
             m = diagonal_inertia_bounds(dynamics)
             self.a = 0.5 * (s1 + 2.0 * self.beta * m)
-        else:
-            raise ParameterError(f"DOB gain must be 'paper' or 'per_joint', got {gain!r}")
         self.gain = gain
         # packed buffers of the compiled update (rows a, eta, tau_hat, scratch b, r, t)
         a = self.a

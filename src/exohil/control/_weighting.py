@@ -3,7 +3,7 @@
 The anomaly score ``s`` of the conflict detector is mapped into a weight ``w(s)`` that scales
 the desired damping and stiffness (paper section VII, eqs. weight_fun, model, model2).
 
-Calibration (departure from the paper, required by issue 5): with the paper's
+Calibration (departure from the paper, docs/decisions/index.md): with the paper's
 ``chi_1 = 10, chi_2 = 12`` the weight only moves for scores around ``chi_1 * chi_2 = 120``; a
 raw reconstruction error in ``[0, 1]`` would never move ``w``. :func:`calibrate_score_scaling`
 therefore fits an affine map ``s = gain * s_raw + offset`` from the detector's score

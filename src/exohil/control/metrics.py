@@ -1,4 +1,5 @@
-"""Closed-loop metrics of the impedance controller (issue 5 acceptance).
+"""Closed-loop metrics of the impedance controller (the acceptance numbers of
+docs/guide/control.md).
 
 ``closed_loop_metrics(log)`` reads a simulation log (a mapping or an object with attributes)
 holding time-major arrays:

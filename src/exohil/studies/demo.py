@@ -205,7 +205,8 @@ def _replay_mcap(ctx: Pipeline, result: dict) -> str:
     import numpy as np
 
     from exohil.data import JOINTS, Dataset
-    from exohil.studies.session import simulate, wearer_cycle
+    from exohil.sim import SimConfig
+    from exohil.studies.session import ControlSetup, simulate, wearer_cycle
 
     cfg: DemoConfig = ctx.config
     full = Dataset.load(ctx.out / "cohort_all.h5")
@@ -215,8 +216,9 @@ def _replay_mcap(ctx: Pipeline, result: dict) -> str:
     x = np.linspace(0.0, 1.0, knee.shape[0])
     for k, j in enumerate(("knee_l", "knee_r")):
         cyc[:, JOINTS.index(j)] = np.interp(xn, x, knee[:, k])
-    log = simulate(full, result["wearer"], "walking", "optimised", reference=cyc,
-                   seconds=10.0 if cfg.quick else 20.0, seed=cfg.seed)
+    config = SimConfig(wearer=result["wearer"], task="walking",
+                       seconds=10.0 if cfg.quick else 20.0, seed=cfg.seed)
+    log = simulate(full, config, "optimised", control=ControlSetup(reference=cyc))
     path = ctx.out / "logs" / "hil_optimised_walking.mcap"
     path.parent.mkdir(exist_ok=True)
     log.save_mcap(path)

@@ -26,17 +26,16 @@ moment plus the interaction torque, flexion positive):
 per knee and stride (left heel strike to left heel strike; per repetition for squat and
 sit-to-stand), averaged over the two knees: the extensor-like effort stands in for QF, the
 flexor-like effort for TA (the TA is an ankle muscle; the model has no ankle, so the knee
-flexor moment is the nearest proxy - a departure, written down in docs/evaluation.md). The
+flexor moment is the nearest proxy - a departure, written down in docs/decisions/index.md). The
 exo's power is :math:`P = \\sum_{knees} \\tau_o \\dot q` with the SEA output torque
 :math:`\\tau_o = K(\\theta - q)` (positive: the exo does work on the leg), averaged over each
 step (heel strike to the next heel strike of either leg; per repetition for discrete tasks).
 Every number is reported as mean and SD over strides / steps / repetitions after a settling
 time ``skip_s``.
 
-The closed loop is run by ``exohil.sim.session.simulate`` when it exists and accepts a
-controller; otherwise by :func:`run_closed_loop` here, which wires the simulator's public
-pieces (:class:`~exohil.sim._plant.Plant`, :class:`~exohil.sim._wearer.VirtualWearer`,
-:class:`~exohil.sim.sensors.SensorModel`) with :func:`exohil.control.build_controller`.
+The closed loop is run by :func:`run_closed_loop`: :func:`exohil.studies.session.simulate`
+with the controller :func:`exohil.studies.session.controller_for` builds for the mode (the
+same construction as the simulator's own sessions), wrapped to record its internals.
 
 Departures, written down:
 
@@ -577,8 +576,8 @@ def run_closed_loop(dataset, wearer, task: str, *, mode: str = "transparent",
                     reference=None, seconds: float = 10.0, seed: int = 0, noise: bool = True,
                     dt: float = 1e-3, controller_overrides: Mapping | None = None,
                     fill: AssistReference | None = None) -> dict:
-    """Simulate one session of ``mode`` with :func:`exohil.sim.session.simulate`; return
-    its log as a dict of arrays.
+    """Simulate one session of ``mode`` with :func:`exohil.studies.session.simulate`;
+    return its log as a dict of arrays.
 
     ``mode``: transparent, normative, optimised (these two need ``reference``, anything
     :func:`as_reference` accepts), fixed_impedance (needs ``reference``) - all run by
@@ -595,7 +594,7 @@ def run_closed_loop(dataset, wearer, task: str, *, mode: str = "transparent",
     ``heel_strike`` (N, 2); ``nan_commands``; ``fault`` (int); ``simulator_metrics``; ``mode``;
     ``task``; ``wearer_id``.
     """
-    from exohil.sim import VirtualWearer, build_plant
+    from exohil.sim import SimConfig, VirtualWearer, build_plant
     from exohil.studies import session as _session
 
     check_task(task)
@@ -619,13 +618,13 @@ def run_closed_loop(dataset, wearer, task: str, *, mode: str = "transparent",
             motor_damping=float(getattr(sea, "damping_nms_per_rad", 0.0)),
             **dict(controller_overrides or {}))
         inner = _session.controller_for(
-            mode, plant, dyn, wearer_dyn, sea, ("knee_l", "knee_r"), dataset=dataset,
-            task=task, dt=dt, period_s=period, reference=cyc, control_params=params,
-            follow_heel_strikes=is_rhythmic(task))
+            mode, plant, dyn, wearer_dyn, sea, ("knee_l", "knee_r"),
+            control=_session.ControlSetup(reference=cyc, params=params), dataset=dataset,
+            task=task, dt=dt, period_s=period, follow_heel_strikes=is_rhythmic(task))
         rec = _Recording(inner, n_steps, len(vw.joints))
-    log = _session.simulate(dataset, wearer, task, "noexo" if mode == "noexo" else mode,
-                            seconds=seconds, seed=seed, controller=rec, noise=noise, dt=dt,
-                            support=False)
+    config = SimConfig(wearer=wearer, task=task, seconds=seconds, seed=seed, noise=noise,
+                       dt=dt, support=False)
+    log = _session.simulate(dataset, config, mode, controller=rec)
     joints = tuple(log.joints)
     n = len(joints)
     out = {"t": np.asarray(log.t), "joints": joints, "q": log.q, "qd": log.qd,
@@ -705,8 +704,9 @@ def evaluate_modes(dataset, wearer, task: str, *, references: Mapping | None = N
     keep_logs : bool
         Also return the raw logs under ``"logs"`` (large).
     controller_overrides : mapping, optional
-        Fields of :class:`exohil.control.ControllerParams` for every exo mode (e.g.
-        ``{"safety": SafetyParams(speed_limit=15.0)}``).
+        Groups or fields of :class:`exohil.control.ControllerParams` for every exo mode, as
+        in :meth:`~exohil.control.ControllerParams.replace` (e.g. ``{"speed_limit": 15.0}``
+        or ``{"safety": SafetyParams(speed_limit=15.0)}``).
 
     Returns
     -------

@@ -123,6 +123,7 @@ def test_calibrated_to_wearer_is_the_benchmarks_step_on_a_copy():
     template, same scale); the given detector is unchanged; bad input is refused."""
     from exohil.data.cohort import generate_cohort
     from exohil.learning.anomaly import VAEDetector, WindowSpec
+    from exohil.sim import SimConfig
     from exohil.studies.anomaly.source import recording_from_log
     from exohil.studies.control.simulated import calibrated_to_wearer
     from exohil.studies.session import simulate
@@ -136,7 +137,7 @@ def test_calibrated_to_wearer_is_the_benchmarks_step_on_a_copy():
     assert cal is not det and det.score_scale_ == scale0
     assert getattr(det, "template_", None) is None and cal.template_ is not None
     # the same step by hand on the same recording
-    log = simulate(ds, 0, "walking", "normative", seconds=6.0, seed=5)
+    log = simulate(ds, SimConfig(wearer=0, task="walking", seconds=6.0, seed=5), "normative")
     rec = recording_from_log(log, spec.joints, "x", warmup_s=3.0)
     ref = VAEDetector(spec, epochs=1, seed=0).fit(X)
     ref.calibrate_wearer_stream(rec["tau_spring"], rec["q"], rec["phase"], rec["tau_hat"])

@@ -3,8 +3,6 @@ high-passed form of eq. uf (ControllerParams.uf_highpass_rad_s)."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -100,21 +98,21 @@ def _commands(params, n_ticks=600):
 def test_uf_highpass_limits_are_the_paper_form_and_no_damping():
     """Corner -> 0: the low-pass never moves, eq. uf as in the paper; corner -> inf: the
     low-pass follows the rate exactly, u_f = 0, i.e. the same commands as K_v = 0."""
-    base = ControllerParams(K_v=8.0)
+    base = ControllerParams().replace(K_v=8.0)
     plain = _commands(base)
-    tiny = _commands(dataclasses.replace(base, uf_highpass_rad_s=1e-12))
+    tiny = _commands(base.replace(uf_highpass_rad_s=1e-12))
     np.testing.assert_allclose(tiny, plain, rtol=0, atol=1e-9)
-    huge = _commands(dataclasses.replace(base, uf_highpass_rad_s=1e12))
-    no_damping = _commands(dataclasses.replace(base, K_v=0.0))
+    huge = _commands(base.replace(uf_highpass_rad_s=1e12))
+    no_damping = _commands(base.replace(K_v=0.0))
     np.testing.assert_allclose(huge, no_damping, rtol=0, atol=1e-9)
-    mid = _commands(dataclasses.replace(base, uf_highpass_rad_s=20.0))
+    mid = _commands(base.replace(uf_highpass_rad_s=20.0))
     assert np.max(np.abs(mid - plain)) > 1e-3        # the option does something
     assert np.all(np.isfinite(mid))
 
 
 def test_uf_highpass_rejects_negative():
     with pytest.raises(ParameterError):
-        ControllerParams(uf_highpass_rad_s=-1.0)
+        ControllerParams().replace(uf_highpass_rad_s=-1.0)
 
 
 # ------------------------------------------------------------ Fig. 12 stand-in score
@@ -162,12 +160,11 @@ def test_scale_k_g_with_w_closed_form():
     """On the same open-loop frames the estimators and z do not depend on the command, so
     after the start-up ramp the commands differ by exactly k_g (1 - w/w_nom) sat(z/phi_z)."""
     from exohil.studies.control.testbed import TwoLinkLeg
-    base = ControllerParams(K_v=8.0, k_g=2.0, phi_z=0.2, w_tau_s=0.0,
-                            safety=dataclasses.replace(ControllerParams().safety,
-                                                       torque_limit=1e6))
+    base = ControllerParams().replace(K_v=8.0, k_g=2.0, phi_z=0.2, w_tau_s=0.0,
+                                      torque_limit=1e6)
     q0 = np.array([0.2, 0.4])
     ctls = [build_controller("normative", TwoLinkLeg(), None, reference=ConstantReference(q0),
-                             params=dataclasses.replace(base, scale_k_g_with_w=f))
+                             params=base.replace(scale_k_g_with_w=f))
             for f in (False, True)]
     frame = SensorFrame.zeros(2)
     frame.q[:] = q0
@@ -175,7 +172,7 @@ def test_scale_k_g_with_w_closed_form():
     outs = [np.zeros(2), np.zeros(2)]
     for c in ctls:
         c.reset(frame)
-        c.set_score(c.params.weight.score_at(1.2))     # w = 1.2 (w_tau_s = 0: at once)
+        c.set_score(c.params.impedance.weight.score_at(1.2))     # w = 1.2 (w_tau_s = 0: at once)
     checked, biggest = 0, 0.0
     for k in range(600):
         t = (k + 1) * 1e-3
@@ -191,7 +188,7 @@ def test_scale_k_g_with_w_closed_form():
             assert c0.w == pytest.approx(1.2, rel=1e-12)
             np.testing.assert_allclose(ctls[1].z, c0.z, rtol=0, atol=1e-15)
             sat = np.clip(c0.z / 0.2, -1.0, 1.0)
-            expected = 2.0 * (1.0 - 1.2 / c0.params.weight.w_nominal) * sat
+            expected = 2.0 * (1.0 - 1.2 / c0.params.impedance.weight.w_nominal) * sat
             np.testing.assert_allclose(outs[1] - outs[0], expected, rtol=0, atol=1e-10)
             checked += 1
             biggest = max(biggest, float(np.max(np.abs(expected))))

@@ -11,7 +11,8 @@ import torch
 
 from exohil.control import ControllerParams, SafetyParams
 from exohil.errors import ParameterError
-from exohil.studies.session import simulate
+from exohil.sim import SimConfig
+from exohil.studies.session import ControlSetup, simulate
 
 torch.set_num_threads(1)
 KNEES = [1, 3]
@@ -26,8 +27,8 @@ def cohort():
 @pytest.fixture(scope="module")
 def normative_log(cohort):
     # phase 0 at the detected heel strike (the configuration of the 50 % / 10 % numbers)
-    return simulate(cohort, 0, "walking", "normative", seconds=5, seed=0,
-                    heel_strike_delay_s=0.0)
+    return simulate(cohort, SimConfig(wearer=0, task="walking", seconds=5, seed=0), "normative",
+                    control=ControlSetup(heel_strike_delay_s=0.0))
 
 
 @pytest.fixture(scope="module")
@@ -90,12 +91,13 @@ def test_simulate_normative_reports_issue5_metrics(normative_log):
 def test_full_model_observer_sees_the_muscles_too(cohort, normative_log):
     """With the plant's full (legs + exo) model the DOB has to estimate the wearer's muscle
     torque as well, which the knee SEAs cannot cancel: far worse than the exo model."""
-    full = simulate(cohort, 0, "walking", "normative", seconds=5, seed=0,
-                    control_model="full", heel_strike_delay_s=0.0)
+    full = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=5, seed=0), "normative",
+                    control=ControlSetup(model="full", heel_strike_delay_s=0.0))
     assert full.metrics["dob_error_ratio"] > 2 * normative_log.metrics["dob_error_ratio"]
     assert full.metrics["tau_ext_rms_nm"] > 1.5 * normative_log.metrics["tau_ext_rms_nm"]
     with pytest.raises(ParameterError):
-        simulate(cohort, 0, "walking", "normative", seconds=1, control_model="wearer")
+        simulate(cohort, SimConfig(wearer=0, task="walking", seconds=1), "normative",
+                 control=ControlSetup(model="wearer"))
 
 
 def test_theorem1_on_the_simulator_z_converges(cohort, models):
@@ -106,9 +108,10 @@ def test_theorem1_on_the_simulator_z_converges(cohort, models):
     _, _, exo, sea = models
     p = ControllerParams.simulator(switch_s=0.0, latency_s=0.0,
                                    motor_damping=sea.damping_nms_per_rad)
-    log = simulate(cohort, 0, "walking", "normative", seconds=2, seed=0, control_params=p,
-                   sensor_params=SensorParams.ideal())
-    w = np.maximum(log.w, p.weight.w_floor)[:, None]
+    log = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=2, seed=0,
+                                     sensor_params=SensorParams.ideal()),
+                   "normative", control=ControlSetup(params=p))
+    w = np.maximum(log.w, p.impedance.weight.w_floor)[:, None]
     z = ((log.qd - log.qd_d) + (13.0 / 15.0) * (log.q - log.q_d)
          - log.tau_hat / (w * 15.0))[:, KNEES]
     V = np.array([0.5 * z[k] @ ((exo.M(log.q[k])[np.ix_(KNEES, KNEES)]
@@ -124,7 +127,7 @@ def test_theorem1_on_the_simulator_z_converges(cohort, models):
     # transient are not in the theorem's z equation): require at least 0.15
     lam = max(np.linalg.eigvalsh(exo.M(q)[np.ix_(KNEES, KNEES)]).max()
               for q in log.q[:200]) + sea.B
-    rate = 2.0 * p.K_z / lam                          # V ~ exp(-rate t)
+    rate = 2.0 * p.impedance.K_z / lam               # V ~ exp(-rate t)
     k1 = int(np.searchsorted(t, t[k0] + 0.05))
     assert V[k1] < V[k0] * np.exp(-0.15 * rate * (t[k1] - t[k0]))
     # not checked here: the literal ultimate bound ||z|| <= ||tau_hat - tau_e|| / K_z,
@@ -136,7 +139,8 @@ def test_theorem1_on_the_simulator_z_converges(cohort, models):
 def test_optimised_mode_and_given_reference(cohort):
     from exohil.studies.session import normative_cycle
     cyc = normative_cycle(cohort, "walking") + np.array([0.0, 0.05, 0.0, 0.05])
-    log = simulate(cohort, 0, "walking", "optimised", seconds=3, seed=0, reference=cyc)
+    log = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=3, seed=0), "optimised",
+                   control=ControlSetup(reference=cyc))
     assert log.metrics["nan_commands"] == 0 and log.metrics["faults"] == []
     # the reference given is the one tracked: q_d carries the offset at the knees
     assert np.mean(log.q_d[:, 1]) == pytest.approx(np.mean(cyc[:, 1]), abs=0.05)
@@ -152,14 +156,16 @@ def test_mcap_round_trip_keeps_controller_channels(normative_log, tmp_path):
 
 def test_params_paper_and_simulator_presets():
     p = ControllerParams.paper()
-    assert p.K_v == 1e-3 and p.phi_z == 0.0 and p.uf_rate_ff == 0.0
-    assert p.qdd_r_rate_term and p.latency_s == 0.0 and p.beta == 50.0
+    assert p.sea_loop.K_v == 1e-3 and p.impedance.phi_z == 0.0 and p.sea_loop.uf_rate_ff == 0.0
+    assert (p.impedance.qdd_r_rate_term and p.estimators.latency_s == 0.0
+            and p.observer.beta == 50.0)
     s = ControllerParams.simulator()
-    assert s.K_z == 18.0 and s.beta == 100.0 and not s.qdd_r_rate_term
+    assert (s.impedance.K_z == 18.0 and s.observer.beta == 100.0
+            and not s.impedance.qdd_r_rate_term)
     assert s.safety.speed_limit_factor == 1.25
     for bad in (dict(latency_s=-1e-3), dict(motor_damping=-1.0), dict(uf_rate_ff=-0.1)):
         with pytest.raises(ParameterError):
-            ControllerParams(**bad)
+            ControllerParams().replace(**bad)
     with pytest.raises(ParameterError):
         SafetyParams(speed_limit_factor=0.0)
 

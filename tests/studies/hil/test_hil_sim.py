@@ -180,9 +180,11 @@ def test_recheck_walks_each_profile_again_and_ranks_a_distorted_one_worse(cohort
 
 def test_vae_score_through_streaming_scorer(cohort):
     from exohil.learning.anomaly import VAEDetector, WindowSpec, build_features, make_windows
+    from exohil.sim import SimConfig
     from exohil.studies.session import simulate
     spec = WindowSpec(window_s=0.5, stride_s=0.1)
-    log = simulate(cohort, 0, "walking", "transparent", seconds=6.0, seed=0)  # not WEARER
+    # wearer 0, not WEARER
+    log = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=6.0, seed=0), "transparent")
     k = [log.joints.index(j) for j in spec.joints]
     X = make_windows(build_features(log.tau_spring_meas[:, k], log.q_meas[:, k],
                                     2 * np.pi * log.phase, spec), spec)

@@ -84,11 +84,13 @@ class SimSource:
 
     def recording(self, wearer: int, task: str, *, conflict=None, severity="medium",
                   seconds=30.0, seed=0, mode=None) -> dict:
+        from exohil.sim import SimConfig
         from exohil.studies.session import simulate
         mode = self.mode if mode is None else check_mode(mode)
-        log = simulate(self.dataset, self.wearer_ids[wearer], task, mode=mode,
-                       conflict=conflict, severity=severity, seconds=seconds + self.warmup_s,
-                       seed=seed, noise=True, dt=self.dt_s)
+        config = SimConfig(wearer=self.wearer_ids[wearer], task=task, conflict=conflict,
+                           severity=severity, seconds=seconds + self.warmup_s, seed=seed,
+                           noise=True, dt=self.dt_s)
+        log = simulate(self.dataset, config, mode)
         return recording_from_log(log, self.joints, f"exohil.sim ({mode} mode)",
                                   warmup_s=self.warmup_s)
 

@@ -1,8 +1,9 @@
-"""Diagnosis of the impedance-model residual on the simulator (docs/control.md, "Why the
-residual stays above 20 %").
+"""Diagnosis of the impedance-model residual on the simulator (why it stays above 20 %,
+docs/results/control.md).
 
-:func:`residual_diagnosis` runs one closed loop (:func:`exohil.sim.simulate`, normative
-walking by default) and splits the issue-5 residual, computed with the true state,
+:func:`residual_diagnosis` runs one closed loop (:func:`exohil.studies.session.simulate`,
+normative walking by default) and splits the impedance residual, computed with the true
+state,
 
 .. math::
     r = w C_d(\\dot q - \\dot q_d) + w K_d(q - q_d) - \\hat\\tau_e
@@ -17,7 +18,7 @@ RMS(tau_e), next to the observer error ``tau_hat - tau_e``, the spring-torque tr
 ``tau_s - (u_s - B qdd)`` (``u_s`` recovered from the command: ``u + K_v (theta_dot - q_dot)
 - D theta_dot``), and the actuator's clipping (the plant's torque-speed envelope).
 
-A second view (reported next to the issue's metric, never instead of it): the same residual
+A second view (reported next to the metric, never instead of it): the same residual
 on the ticks farther than ``pad_s`` from any tick whose command the actuator did not deliver
 (``|u_cmd - u_applied| > 1e-6`` or at the controller's own torque limit).
 
@@ -64,7 +65,8 @@ def band_rms(x: np.ndarray, fs: float = 1000.0, edges=BAND_EDGES_HZ,
 
 
 class _Probe:
-    """``score_fn`` for :func:`exohil.sim.simulate` that records the controller's state."""
+    """``score_fn`` for :func:`exohil.studies.session.simulate` that records the
+    controller's state."""
 
     def __init__(self):
         self.rows = []
@@ -97,9 +99,10 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     Parameters
     ----------
     dataset : Dataset, optional
-        Default: the documented 1-wearer cohort (:func:`exohil.studies.control.simulated.default_cohort`).
+        Default: the documented 1-wearer cohort
+        (:func:`exohil.studies.control.simulated.default_cohort`).
     heel_strike_delay_s : float or None
-        Passed to :func:`exohil.sim.simulate` (None = its default, 30 ms).
+        :class:`~exohil.studies.session.ControlSetup`'s (None = its default, 30 ms).
     params, sea, sensor_params
         ``ControllerParams`` (default ``ControllerParams.simulator`` with the SEA's damping),
         ``SEAParams`` and ``SensorParams`` of the run.
@@ -115,8 +118,9 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     """
     from exohil.dynamics import SEAParams
     from exohil.errors import ParameterError
+    from exohil.sim import SimConfig
     from exohil.studies.control.simulated import default_cohort, simulator_params
-    from exohil.studies.session import simulate
+    from exohil.studies.session import ControlSetup, simulate
     for name, v in (("seconds", seconds), ("skip_s", skip_s), ("pad_s", pad_s)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ParameterError(f"residual_diagnosis: {name} must be a finite number >= 0, "
@@ -127,10 +131,12 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     ds = default_cohort() if dataset is None else dataset
     sea = SEAParams() if sea is None else sea
     params = simulator_params(sea, params)
-    kw = {} if heel_strike_delay_s is None else {"heel_strike_delay_s": heel_strike_delay_s}
     probe = _Probe()
-    log = simulate(ds, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
-                   control_params=params, sensor_params=sensor_params, score_fn=probe, **kw)
+    log = simulate(ds, SimConfig(wearer=wearer, task="walking", seconds=seconds, seed=seed,
+                                 sea=sea, sensor_params=sensor_params), mode,
+                   control=ControlSetup(params=params,
+                                        heel_strike_delay_s=heel_strike_delay_s),
+                   score_fn=probe)
     ctrl = probe.ctrl
     n = len(log.joints)
     vh, qh, z, dd, u_cmd = probe.arrays(log.t.shape[0], n)
@@ -139,7 +145,7 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
     w = log.w[:, None]
     Cd, Kd = ctrl.Cd, ctrl.Kd
     tau_e = log.tau_int
-    D = ctrl.params.motor_damping
+    D = ctrl.params.sea_loop.motor_damping
     u_s = u_cmd + ctrl.Kv * dd - D * (vh + dd)
     qdd = np.gradient(log.qd, log.t, axis=0)
     terms = {
@@ -183,7 +189,7 @@ def residual_diagnosis(dataset=None, wearer=0, *, mode: str = "normative",
         "identity_error_nm": float(np.max(np.abs(ident[keep][:, act]))),
         # the law's velocity against the true state (the same alignment as the terms)
         "velocity_error_rms_rad_s": _rms((log.qd - vh)[keep][:, act]),
-        "velocity_estimator": ctrl.params.velocity_estimator,
+        "velocity_estimator": str(ctrl.params.estimators.velocity_estimator),
     }
 
 
@@ -240,8 +246,9 @@ def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int
     """
     from exohil.dynamics import SEAParams
     from exohil.errors import ParameterError
+    from exohil.sim import SimConfig
     from exohil.studies.control.simulated import default_cohort, simulator_params
-    from exohil.studies.session import simulate
+    from exohil.studies.session import ControlSetup, simulate
     if wearer in tuple(train_wearers) or not tuple(train_wearers):
         raise ParameterError("velocity_floor: train_wearers must be non-empty and exclude "
                              f"the evaluated wearer {wearer!r}")
@@ -250,9 +257,9 @@ def velocity_floor(dataset=None, wearer=0, train_wearers=(1, 2, 3), *, taps: int
     params = simulator_params(sea, params)
 
     def run(w, probe=None):
-        return simulate(ds, w, "walking", "normative", seconds=seconds, seed=seed, sea=sea,
-                        control_params=params, sensor_params=sensor_params,
-                        score_fn=probe)
+        return simulate(ds, SimConfig(wearer=w, task="walking", seconds=seconds, seed=seed,
+                                      sea=sea, sensor_params=sensor_params), "normative",
+                        control=ControlSetup(params=params), score_fn=probe)
 
     probe = _Probe()
     log = run(wearer, probe)

@@ -1,12 +1,12 @@
 """Studies of the controller in closed loop on the project simulator (:mod:`exohil.sim`):
-the beta x B table of docs/control.md and the holding-conflict run behind
-``exohil figure impedance --plant sim``. Seeded, no clock.
+the beta x B table, the per-wearer table, the fault fallback (docs/results/control.md) and
+the holding-conflict run behind ``exohil control holding``. Seeded, no clock.
 
-Metrics (issue 5), on the actuated joints (the knees by default), first 2 s skipped:
+Metrics, on the actuated joints (the knees by default), first 2 s skipped:
 
 - ``impedance_residual_ratio`` and ``dob_error_ratio``: :func:`closed_loop_metrics` with
   ``tau_ext`` = the cuff torque ``tau_int`` that a DOB built on the exo's own links
-  estimates (see :func:`exohil.sim.simulate`, ``control_model``);
+  estimates (see :class:`exohil.studies.session.ControlSetup`, ``model``);
 - transparency: RMS of the simulator's ``tau_e`` (the wearer's impedance torque, the
   deviation from its intent) and of the cuff torque ``tau_int``, motors off over
   transparent mode (:class:`~exohil.control._baseline.TransparentController`).
@@ -14,13 +14,13 @@ Metrics (issue 5), on the actuated joints (the knees by default), first 2 s skip
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from exohil.control import ControllerParams, calibrate_score_scaling
+from exohil.sim import SimConfig
 
 
 def _rms(x) -> float:
@@ -36,29 +36,27 @@ def default_cohort():
 
 def simulator_params(sea=None, params: ControllerParams | None = None,
                      **kw) -> ControllerParams:
-    """``params``, or the gains :func:`exohil.sim.simulate` uses by default: the
+    """``params``, or the gains :func:`exohil.studies.session.simulate` uses by default: the
     :meth:`ControllerParams.simulator` preset with the SEA's motor damping compensated
-    (``**kw`` replace preset fields)."""
+    (``**kw``: groups or fields replaced, as in :meth:`ControllerParams.replace`)."""
     if params is not None:
-        return dataclasses.replace(params, **kw) if kw else params
+        return params.replace(**kw)
     sea = _sea(None) if sea is None else sea
     return ControllerParams.simulator(motor_damping=sea.damping_nms_per_rad, **kw)
 
 
 def transparent_variant(name: str | None) -> tuple[dict | None, dict]:
     """The simulator's transparent law by name (``None``: the defaults):
-    ``(TransparentController options for simulate(mode="transparent"), the matching
-    ControllerParams fields for the impedance controller's transparent mode / fault
-    fallback)``. Names: :data:`exohil.sim.session.TRANSPARENT_VARIANTS` (``"kalman"``, the
-    default; ``"difference"``, the earlier law)."""
-    from exohil.errors import ParameterError
-    from exohil.studies.session import TRANSPARENT_VARIANTS
+    ``(TransparentController options for a session in mode "transparent"
+    (ControlSetup.transparent_options), the matching TransparentParams fields for the
+    impedance controller's transparent mode / fault fallback)``. Names:
+    :class:`exohil.studies.session.TransparentVariant` (``"kalman"``, the default:
+    constant-jerk Kalman acceleration; ``"difference"``: filtered differences)."""
+    from exohil.control import check_choice
+    from exohil.studies.session import TRANSPARENT_VARIANTS, TransparentVariant
     if name is None:
         return None, {}
-    if name not in TRANSPARENT_VARIANTS:
-        raise ParameterError(f"transparent law must be one of {sorted(TRANSPARENT_VARIANTS)}, "
-                             f"got {name!r}")
-    opts = TRANSPARENT_VARIANTS[name]
+    opts = TRANSPARENT_VARIANTS[check_choice(TransparentVariant, name, "transparent law")]
     return dict(opts), {"transparent_accel_estimator": opts["accel_estimator"],
                         "transparent_torque_rate_cutoff_hz": opts["torque_rate_cutoff_hz"]}
 
@@ -75,13 +73,14 @@ def transparency(dataset, wearer=0, *, seconds: float = 30.0, seed: int = 0,
     on the actuated joints (N*m) and the ratios motors-off / transparent. ``sea``
     (``SEAParams``) overrides ``B``; ``transparent`` names the law
     (:func:`transparent_variant`, default the simulator's)."""
-    from exohil.studies.session import simulate
+    from exohil.studies.session import ControlSetup, simulate
     out = {}
     sea = _sea(B) if sea is None else sea
     opts, _ = transparent_variant(transparent)
+    config = SimConfig(wearer=wearer, task="walking", seconds=seconds, seed=seed, sea=sea,
+                       actuated=actuated)
     for mode in ("transparent", "motors_off"):
-        log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed,
-                       sea=sea, actuated=actuated, transparent_options=opts)
+        log = simulate(dataset, config, mode, control=ControlSetup(transparent_options=opts))
         k = log.t >= log.t[0] + skip_s
         cols = [log.joints.index(j) for j in actuated]
         out[mode] = {"tau_e_rms_nm": _rms(log.tau_e[k][:, cols]),
@@ -94,13 +93,18 @@ def transparency(dataset, wearer=0, *, seconds: float = 30.0, seed: int = 0,
 
 def closed_loop(dataset, wearer=0, *, mode: str = "normative", seconds: float = 30.0,
                 seed: int = 0, B: float | None = None, params: ControllerParams | None = None,
-                control_model: str = "exo", sea=None, **kw) -> dict:
-    """One closed-loop run; returns the issue-5 metrics of :func:`exohil.sim.simulate`.
-    ``sea`` (``SEAParams``) overrides ``B``."""
-    from exohil.studies.session import simulate
+                control_model: str = "exo", sea=None,
+                heel_strike_delay_s: float | None = None) -> dict:
+    """One closed-loop walk; returns the closed-loop metrics of
+    :func:`exohil.studies.session.simulate`. ``sea`` (``SEAParams``) overrides ``B``;
+    ``heel_strike_delay_s`` None = the session's default
+    (:data:`~exohil.studies.session.HEEL_STRIKE_DETECTION_DELAY_S`)."""
+    from exohil.studies.session import ControlSetup, simulate
     sea = _sea(B) if sea is None else sea
-    log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
-                   control_params=params, control_model=control_model, **kw)
+    log = simulate(dataset, SimConfig(wearer=wearer, task="walking", seconds=seconds,
+                                      seed=seed, sea=sea), mode,
+                   control=ControlSetup(params=params, model=control_model,
+                                        heel_strike_delay_s=heel_strike_delay_s))
     m = log.metrics
     keys = ("impedance_residual_ratio", "dob_error_ratio", "w_min", "nan_commands",
             "tau_ext_rms_nm", "saturated_ticks", "faults", "control_joints")
@@ -112,7 +116,8 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
               params: ControllerParams | None = None,
               progress: Callable[[int], None] | None = None,
               actuators: Sequence[str] | None = None, gains: str | None = None,
-              transparent: str | None = None, **kw) -> list[dict]:
+              transparent: str | None = None,
+              heel_strike_delay_s: float | None = None) -> list[dict]:
     """Normative closed loop for every (beta, actuator) and transparency for every actuator.
 
     The actuators are the rotor inertias ``Bs`` (``SEAParams(inertia_kgm2=B)``, torque and
@@ -122,9 +127,9 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
     the base gains; ``beta`` is replaced and ``K_v`` follows ``B`` (``2 zeta_bl sqrt(K B)``).
     ``gains``: ``"preset"`` keeps the base's other gains, ``"actuator"`` re-derives them with
     :meth:`ControllerParams.for_actuator`; default ``"actuator"`` with ``actuators``, else
-    ``"preset"`` (the former behaviour). ``**kw`` go to :func:`exohil.sim.simulate` (e.g.
-    ``heel_strike_delay_s=0``); ``transparent`` names the transparent law of the
-    transparency columns (:func:`transparent_variant`). Returns one row per (actuator, beta).
+    ``"preset"``. ``heel_strike_delay_s`` goes to :func:`closed_loop`; ``transparent`` names
+    the transparent law of the transparency columns (:func:`transparent_variant`). Returns
+    one row per (actuator, beta).
     """
     from exohil.dynamics.sea import actuator_class
     from exohil.errors import ParameterError
@@ -141,12 +146,15 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
         tr = transparency(dataset, seconds=seconds, seed=seed, sea=sea,
                           transparent=transparent)
         for beta in betas:
-            p = dataclasses.replace(base, beta=float(beta))
-            m = closed_loop(dataset, seconds=seconds, seed=seed, sea=sea, params=p, **kw)
-            kv = 2.0 * p.zeta_bl * math.sqrt(sea.K * sea.B) if p.K_v is None else p.K_v
+            p = base.replace(beta=float(beta))
+            m = closed_loop(dataset, seconds=seconds, seed=seed, sea=sea, params=p,
+                            heel_strike_delay_s=heel_strike_delay_s)
+            sl = p.sea_loop
+            kv = 2.0 * sl.zeta_bl * math.sqrt(sea.K * sea.B) if sl.K_v is None else sl.K_v
             row = {} if name is None else {"actuator": name}
             row.update({"beta": float(beta), "B_kgm2": float(sea.B), "K_v": float(kv),
-                        "K_z": p.K_z, "deflection_jerk_psd": p.deflection_jerk_psd,
+                        "K_z": p.impedance.K_z,
+                        "deflection_jerk_psd": p.estimators.deflection_jerk_psd,
                         "torque_limit_nm": sea.torque_limit_nm,
                         "speed_limit_rad_s": sea.speed_limit_rad_s, **m,
                         "transparent_tau_e_ratio": tr["tau_e_ratio"],
@@ -160,7 +168,8 @@ def sim_sweep(dataset, betas: Sequence[float] = (50.0, 100.0, 200.0),
 
 def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: float = 5.0,
                    seed: int = 0, params: ControllerParams | None = None,
-                   settle_s: float = 1.0, transparent: str | None = None, **kw) -> dict:
+                   settle_s: float = 1.0, transparent: str | None = None, sea=None,
+                   actuated=("knee_l", "knee_r")) -> dict:
     """What the wearer feels after a fault: normative walking, one NaN knee-angle reading at
     ``fault_at_s`` (a real invalid frame: the safety layer latches ``invalid`` and falls back
     to transparent mode for the rest of the run), against the same walk with the motors off
@@ -171,19 +180,19 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
     its per-tick change (99th percentile and max, N*m), and the faults. ``params`` default
     :meth:`ControllerParams.simulator` with the SEA's motor damping (its
     ``transparent_law``); ``transparent`` names the transparent law of both the fallback and
-    the baseline (:func:`transparent_variant`, default the simulator's); ``**kw`` go to
-    :func:`exohil.sim.simulate` (e.g. ``sea``).
+    the baseline (:func:`transparent_variant`, default the simulator's); ``sea`` (default
+    ``SEAParams()``) and ``actuated`` set the plant.
     """
     from exohil.errors import ParameterError
-    from exohil.studies.session import simulate
+    from exohil.studies.session import ControlSetup, simulate
     if not (0.0 < fault_at_s and fault_at_s + settle_s < seconds):
         raise ParameterError(f"need 0 < fault_at_s and fault_at_s + settle_s < seconds, got "
                              f"{fault_at_s}, {settle_s}, {seconds}")
-    sea = kw.pop("sea", None) or _sea(None)
+    sea = sea or _sea(None)
     opts, law = transparent_variant(transparent)
     p = simulator_params(sea, params, **law)
     from exohil.data import JOINTS
-    act = tuple(kw.pop("actuated", ("knee_l", "knee_r")))
+    act = tuple(actuated)
     bad = JOINTS.index(act[0])        # the plant's frames are in JOINTS order
     injected = []
 
@@ -194,11 +203,13 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
         return None
 
     out = {}
+    config = SimConfig(wearer=wearer, task="walking", seconds=seconds, seed=seed, sea=sea,
+                       actuated=act)
     for mode in ("normative", "motors_off", "transparent"):
-        log = simulate(dataset, wearer, "walking", mode, seconds=seconds, seed=seed, sea=sea,
-                       control_params=p if mode == "normative" else None,
-                       score_fn=inject if mode == "normative" else None, actuated=act,
-                       transparent_options=opts, **kw)
+        control = ControlSetup(params=p if mode == "normative" else None,
+                               transparent_options=opts)
+        log = simulate(dataset, config, mode, control=control,
+                       score_fn=inject if mode == "normative" else None)
         if tuple(log.joints) != tuple(JOINTS):     # the NaN went into JOINTS order
             raise ParameterError(f"fault_fallback expects frames in {JOINTS} order, the "
                                  f"plant has {log.joints}")
@@ -220,9 +231,9 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
                              "fault_at_s)")
     after = out.pop("normative")
     return {"wearer": wearer, "seconds": float(seconds), "fault_at_s": injected[0],
-            "transparent_law": p.transparent_law,
-            "transparent_accel_estimator": p.transparent_accel_estimator,
-            "transparent_torque_rate_cutoff_hz": p.transparent_torque_rate_cutoff_hz,
+            "transparent_law": str(p.transparent.transparent_law),
+            "transparent_accel_estimator": str(p.transparent.transparent_accel_estimator),
+            "transparent_torque_rate_cutoff_hz": p.transparent.transparent_torque_rate_cutoff_hz,
             "after_fault": after,
             "before_fault_cuff_rms_nm": out.pop("before_fault_cuff_rms_nm"),
             "motors_off": out["motors_off"], "transparent_baseline": out["transparent"],
@@ -233,16 +244,17 @@ def fault_fallback(dataset, wearer=0, *, seconds: float = 30.0, fault_at_s: floa
 def per_wearer(dataset, wearers: Sequence[int] | None = None, *, seconds: float = 30.0,
                seed: int = 0, params: ControllerParams | None = None, sea=None,
                progress: Callable[[int], None] | None = None,
-               transparent: str | None = None, **kw) -> dict:
-    """The three issue-5 ratios for each wearer of ``dataset`` (default: all), and their
-    spread: does a number measured on wearer 0 hold for the others?
+               transparent: str | None = None,
+               heel_strike_delay_s: float | None = None) -> dict:
+    """The three closed-loop ratios for each wearer of ``dataset`` (default: all), and
+    their spread: does a number measured on wearer 0 hold for the others?
 
     Per wearer: :func:`closed_loop` in normative mode (``params`` default
     :meth:`ControllerParams.simulator` with the SEA's motor damping) and
     :func:`transparency`. ``summary`` gives, per ratio, the median, min, max and the number
     of wearers meeting the issue's target (residual <= 0.20, observer error <= 0.15,
     transparency >= 5x). ``transparent`` names the transparent law
-    (:func:`transparent_variant`); ``**kw`` go to :func:`exohil.sim.simulate`.
+    (:func:`transparent_variant`); ``heel_strike_delay_s`` goes to :func:`closed_loop`.
     """
     from exohil.errors import ParameterError
     n_all = len(dataset.wearers)
@@ -256,7 +268,8 @@ def per_wearer(dataset, wearers: Sequence[int] | None = None, *, seconds: float 
     p = simulator_params(sea, params)
     rows = []
     for w in wearers:
-        m = closed_loop(dataset, w, seconds=seconds, seed=seed, sea=sea, params=p, **kw)
+        m = closed_loop(dataset, w, seconds=seconds, seed=seed, sea=sea, params=p,
+                        heel_strike_delay_s=heel_strike_delay_s)
         tr = transparency(dataset, w, seconds=seconds, seed=seed, sea=sea,
                           transparent=transparent)
         rows.append({"wearer": w, "wearer_id": dataset.wearers[w].wearer_id, **m,
@@ -308,7 +321,7 @@ def _hold_segments(log, z: np.ndarray, wl: np.ndarray, cd: np.ndarray, act,
 
 
 class DetectorScore:
-    """``score_fn`` for :func:`exohil.sim.simulate` from a trained anomaly detector
+    """``score_fn`` for :func:`exohil.studies.session.simulate` from a trained anomaly detector
     (:func:`exohil.learning.anomaly.load_detector`) through its
     :class:`~exohil.learning.anomaly.StreamingScorer`: pushes the sensor frame and the gait
     phase every tick, returns the new raw score when one is emitted (NaN windows are passed
@@ -320,11 +333,11 @@ class DetectorScore:
     No score is returned before the first window that lies wholly after ``warmup_s``
     (default 3 s), i.e. before ``warmup_s + window_s`` (the stream is pushed from the first
     tick): the detector's training recordings drop their first 3 s (the oscillator's
-    lock-in and the plant's start-up, docs/anomaly.md), so a window holding any of them is
-    out of distribution. Without the warm-up the trained VAE drove ``w`` to 0.65 at 1-2 s of
-    the Fig. 12 run, a false alarm of the start-up; with a warm-up of ``warmup_s`` alone
-    (before this was found) the windows ending in 3-4 s still held start-up samples, and a
-    detector calibrated to the wearer scored them 9x its normal median."""
+    lock-in and the plant's start-up, docs/guide/anomaly.md), so a window holding any of them
+    is out of distribution. Without the warm-up the trained VAE drives ``w`` to 0.65 at 1-2 s
+    of the Fig. 12 run, a false alarm of the start-up; with a warm-up of ``warmup_s`` alone
+    (windows allowed to end right after it) the windows ending in 3-4 s still hold start-up
+    samples, and a detector calibrated to the wearer scores them 9x its normal median."""
 
     def __init__(self, detector, joints, dt: float = 1e-3, phase_joint: str = "knee_l",
                  warmup_s: float = 3.0):
@@ -373,7 +386,7 @@ class TemplateScore:
     S(phase)||^2`` on the actuated joints, ``T`` and ``S`` the mean and standard deviation
     of ``tau_hat`` per phase bin (of the controller's reference phase) learned while
     ``learning`` (the calibration run), then frozen. ``S`` is floored at ``std_floor_nm``;
-    ``normalise=False`` uses ``S = 1`` (the previous score: normal walking's own
+    ``normalise=False`` uses ``S = 1`` (unnormalised: normal walking's own
     stride-to-stride deviations near heel strike then hide a 15 % hold). No score before
     ``warmup_s`` (the controller's start-up; a detector needs a full window too)."""
 
@@ -445,8 +458,8 @@ def calibrated_to_wearer(detector, dataset, wearer, seconds: float, *, seed: int
         raise ParameterError("wearer calibration needs a trained detector (--anomaly-model)")
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
         raise ParameterError(f"wearer calibration needs seconds > 0, got {seconds!r}")
-    log = simulate(dataset, wearer, "walking", "normative", seconds=seconds + warmup_s,
-                   seed=seed)
+    log = simulate(dataset, SimConfig(wearer=wearer, task="walking",
+                                      seconds=seconds + warmup_s, seed=seed), "normative")
     rec = recording_from_log(log, detector.spec.joints, "exohil.sim (normative mode)",
                              warmup_s=warmup_s)
     det = copy.deepcopy(detector)
@@ -483,9 +496,11 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     :func:`_hold_segments`, ``z`` and the residual in N*m and in % of RMS(tau_e)).
     """
     from exohil.dynamics import SEAParams
-    from exohil.studies.session import simulate
+    from exohil.studies.session import ControlSetup, simulate
     sea = SEAParams()
     p0 = simulator_params(sea, params)
+    wp = p0.impedance.weight
+    at_nominal = ControlSetup(params=p0.replace(fixed_w=wp.w_nominal))
 
     from exohil.data import JOINTS
     template = TemplateScore([JOINTS.index(j) for j in ("knee_l", "knee_r")])
@@ -499,8 +514,8 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
             return DetectorScore(detector, JOINTS)
         return template
 
-    cal = simulate(dataset, wearer, "walking", "fixed_impedance", seconds=calib_s[1],
-                   seed=seed, control_params=dataclasses.replace(p0, fixed_w=p0.weight.w_nominal),
+    cal = simulate(dataset, SimConfig(wearer=wearer, task="walking", seconds=calib_s[1],
+                                      seed=seed), "fixed_impedance", control=at_nominal,
                    score_fn=score_fn())
     template.freeze()
     k = (cal.t >= calib_s[0]) & np.isfinite(cal.score)
@@ -509,10 +524,9 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     if conflict_calibration:
         # a labelled holding conflict of another seed, at the nominal weight: the median of
         # its scores (from 0.5 s after the onset) is mapped to the midpoint w = 1
-        cc = simulate(dataset, wearer, "walking", "fixed_impedance", conflict="holding",
-                      severity=severity, seconds=seconds, seed=seed + 1,
-                      control_params=dataclasses.replace(p0, fixed_w=p0.weight.w_nominal),
-                      score_fn=score_fn())
+        cc = simulate(dataset, SimConfig(wearer=wearer, task="walking", conflict="holding",
+                                         severity=severity, seconds=seconds, seed=seed + 1),
+                      "fixed_impedance", control=at_nominal, score_fn=score_fn())
         template.freeze()
         if cc.conflicts:
             c1 = cc.conflicts[0]
@@ -528,14 +542,14 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
         separation = float(np.median(conflict_scores)) / q99 if q99 > 0 else math.nan
         if not separation > 1.0:
             conflict_scores = None
-    scaling = calibrate_score_scaling(raw, p0.weight, conflict_scores=conflict_scores)
-    p = dataclasses.replace(p0, score_scaling=scaling)
-    log = simulate(dataset, wearer, "walking", "normative", conflict="holding",
-                   severity=severity, seconds=seconds, seed=seed, control_params=p,
-                   score_fn=score_fn())
+    scaling = calibrate_score_scaling(raw, wp, conflict_scores=conflict_scores)
+    p = p0.replace(score_scaling=scaling)
+    log = simulate(dataset, SimConfig(wearer=wearer, task="walking", conflict="holding",
+                                      severity=severity, seconds=seconds, seed=seed),
+                   "normative", control=ControlSetup(params=p), score_fn=score_fn())
     act = [log.joints.index(j) for j in log.meta["actuated"]]
-    cd, kd = np.asarray(p.C_d, float), np.asarray(p.K_d, float)
-    w = np.maximum(log.w, p.weight.w_floor)[:, None]
+    cd, kd = np.asarray(p.impedance.C_d, float), np.asarray(p.impedance.K_d, float)
+    w = np.maximum(log.w, wp.w_floor)[:, None]
     z = ((log.qd - log.qd_d) + (kd / cd) * (log.q - log.q_d)
          - log.tau_hat / (w * cd))[:, act]
     c = log.conflicts[0] if log.conflicts else {"onset_s": math.nan, "end_s": math.nan}
@@ -544,7 +558,7 @@ def sim_holding_run(dataset, wearer=0, *, seconds: float = 16.0, severity="mediu
     segments = _hold_segments(log, z, w, cd, act,
                               {"normal": (3.0, on), "hold": (on, off),
                                # the part of the hold with w at or below its midpoint lambda_2
-                               "hold_w_low": (on, off, log.w <= p.weight.lambda_2),
+                               "hold_w_low": (on, off, log.w <= wp.lambda_2),
                                "after": (off, float(log.t[-1]) + 1.0)}) \
         if math.isfinite(on) else {}
     return {"t": log.t, "score_cal": s_cal, "w": log.w, "z": z, "segments": segments,
@@ -570,31 +584,30 @@ def sim_hold_at_weight(dataset, w: float, wearer=0, *, seconds: float = 16.0,
     taken as given: derive it for them first, e.g. with :func:`simulator_params`)."""
     from exohil.control import WeightParams
     from exohil.errors import ParameterError
-    from exohil.studies.session import simulate
+    from exohil.studies.session import ControlSetup, simulate
     p = simulator_params(sea, params)
-    wp: WeightParams = p.weight
+    wp: WeightParams = p.impedance.weight
     if not (isinstance(w, (int, float)) and math.isfinite(w) and 0 < w <= wp.w_nominal):
         raise ParameterError(f"sim_hold_at_weight: w must be in (0, {wp.w_nominal:.3f}] (the "
                              f"weight range; values below the floor {wp.w_floor} act as the "
                              f"floor), got {w!r}")
-    probe = simulate(dataset, wearer, "walking", "fixed_impedance", conflict="holding",
-                     severity=severity, seconds=seconds, seed=seed, sea=sea,
-                     sensor_params=sensor_params,
-                     control_params=dataclasses.replace(p, fixed_w=wp.w_nominal))
+    config = SimConfig(wearer=wearer, task="walking", conflict="holding", severity=severity,
+                       seconds=seconds, seed=seed, sea=sea, sensor_params=sensor_params)
+    probe = simulate(dataset, config, "fixed_impedance",
+                     control=ControlSetup(params=p.replace(fixed_w=wp.w_nominal)))
     c = probe.conflicts[0]
     on, off = float(c["onset_s"]), float(c["end_s"])
-    sc = p.score_scaling
+    sc = p.impedance.score_scaling
     s_hold = (wp.score_at(max(w, wp.w_floor)) - sc.offset) / sc.gain if w < wp.w_nominal \
         else -sc.offset / sc.gain
 
     def oracle(controller, frame, t_s):
         return s_hold if on <= t_s < off else 0.0
 
-    log = simulate(dataset, wearer, "walking", "normative", conflict="holding",
-                   severity=severity, seconds=seconds, seed=seed, control_params=p,
-                   sea=sea, sensor_params=sensor_params, score_fn=oracle)
+    log = simulate(dataset, config, "normative", control=ControlSetup(params=p),
+                   score_fn=oracle)
     act = [log.joints.index(j) for j in log.meta["actuated"]]
-    cd, kd = np.asarray(p.C_d, float), np.asarray(p.K_d, float)
+    cd, kd = np.asarray(p.impedance.C_d, float), np.asarray(p.impedance.K_d, float)
     wl = np.maximum(log.w, wp.w_floor)[:, None]
     z = ((log.qd - log.qd_d) + (kd / cd) * (log.q - log.q_d) - log.tau_hat / (wl * cd))[:, act]
     out = {"w_hold_target": float(w), "hold_s": [on, off]}

@@ -1,5 +1,5 @@
 """Studies of the controller on the SEA leg testbed: the holding-conflict run behind
-``exohil figure impedance``, the beta x B sweep behind ``exohil control sweep`` and the
+``exohil control holding``, the beta x B sweep behind ``exohil control sweep`` and the
 boundary-layer table. All seeded, no clock."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ _PH = np.linspace(0.0, 2.0 * np.pi, 200, endpoint=False)
 
 
 class StandInScore:
-    """A stand-in for the anomaly detector (used until a trained detector is wired in).
+    """A stand-in for the anomaly detector on the testbed (no trained detector there).
 
     Every call (10 ms apart) stores ``tau_hat``; the score is the mean over the last
     ``window`` calls of ``||tau_hat(t) - tau_hat(t - period)||^2``: how much the estimated
@@ -67,12 +67,12 @@ def holding_conflict_run(seconds: float = 14.0, *, hold_on_s: float = 8.0,
         return tb.run(ctl, seconds if scoring == "hold" else calib_s[1], score_fn=score,
                       seed=seed), ctl
 
-    import dataclasses
     p0 = ControllerParams() if params is None else params
-    normal, _ = run(dataclasses.replace(p0, fixed_w=p0.weight.w_nominal), "normal")
+    wp = p0.impedance.weight
+    normal, _ = run(p0.replace(fixed_w=wp.w_nominal), "normal")
     k = (normal["t"] >= calib_s[0]) & (normal["t"] < calib_s[1])
-    scaling = calibrate_score_scaling(normal["score"][k][::10], p0.weight)
-    log, ctl = run(dataclasses.replace(p0, score_scaling=scaling), "hold")
+    scaling = calibrate_score_scaling(normal["score"][k][::10], wp)
+    log, ctl = run(p0.replace(score_scaling=scaling), "hold")
     log["score_cal"] = scaling.apply(log["score"])
     log["calibration"] = {"gain": scaling.gain, "offset": scaling.offset}
     log["hold"] = (hold_on_s, hold_off_s)

@@ -241,8 +241,9 @@ class SimulatorEvaluator:
             heel_strike_delay_s=_session.HEEL_STRIKE_DETECTION_DELAY_S)
         self.ctrl = _session.controller_for(
             "optimised", plant, plant.dyn if hasattr(plant, "dyn") else plant.dynamics,
-            wearer_dyn, plant.sea, plant.actuated, dataset=dataset, task="walking", dt=dt,
-            period_s=self.wearer.stride_time_s, reference=self.ref)
+            wearer_dyn, plant.sea, plant.actuated,
+            control=_session.ControlSetup(reference=self.ref), dataset=dataset,
+            task="walking", dt=dt, period_s=self.wearer.stride_time_s)
         self.detector = detector
         self.scorer = None
         if detector is not None:
