@@ -174,6 +174,47 @@ def test_other_modes_forwarded_to_exohil_control(cohort):
     assert np.all(np.isfinite(log.u)) and np.any(log.u != 0)
 
 
+def test_session_modes_and_config_objects(cohort):
+    """The session's modes as a StrEnum and a tuple of strings; simulate takes a SimConfig
+    and a ControlSetup, its mode decides whether the exo is worn."""
+    from exohil.control import ControllerParams
+    from exohil.studies.session import (
+        CONTROL_MODELS,
+        MODES,
+        ControlSetup,
+        SessionMode,
+        TransparentVariant,
+    )
+    assert MODES == ("transparent", "motors_off", "noexo", "normative", "optimised",
+                     "fixed_impedance")
+    assert tuple(SessionMode) == MODES and CONTROL_MODELS == ("exo", "full")
+    assert {v.value for v in TransparentVariant} == {"kalman", "difference"}
+    cfg = SimConfig(wearer=0, task="walking", seconds=0.3, seed=0)
+    log = simulate(cohort, cfg, SessionMode.NOEXO)     # exo taken off by the mode
+    assert type(log.meta["mode"]) is str and log.meta["mode"] == "noexo"
+    assert np.all(log.tau_spring == 0)
+    with pytest.raises(ParameterError, match="config.exo is False.*Fix: mode='noexo'"):
+        simulate(cohort, SimConfig(wearer=0, seconds=0.3, exo=False), "normative")
+    with pytest.raises(ParameterError, match="config must be an exohil.sim.SimConfig"):
+        simulate(cohort, 0, "walking")
+    with pytest.raises(ParameterError, match="mode must be one of transparent, motors_off"):
+        simulate(cohort, cfg, "sideways")
+    with pytest.raises(ParameterError, match="control must be a ControlSetup"):
+        simulate(cohort, cfg, "normative", control=ControllerParams())
+    with pytest.raises(ParameterError, match="ControlSetup.model must be one of exo, full"):
+        ControlSetup(model="wearer")
+    with pytest.raises(ParameterError, match="ControlSetup.params must be"):
+        ControlSetup(params={"beta": 1.0})
+    with pytest.raises(ParameterError, match="heel_strike_delay_s"):
+        ControlSetup(heel_strike_delay_s=-0.01)
+    assert ControlSetup(heel_strike_delay_s=None).heel_strike_delay_s == 0.03
+    a = simulate(cohort, cfg, "normative")
+    b = simulate(cohort, cfg, SessionMode.NORMATIVE,
+                 control=ControlSetup(params=ControllerParams.simulator(motor_damping=0.1)))
+    np.testing.assert_array_equal(a.u, b.u)        # the default gains, spelled out
+    assert a.metrics["control_model"] == "exo"
+
+
 def test_mcap_channels_and_schema(cohort, tmp_path):
     from mcap.reader import make_reader
     log = simulate(cohort, SimConfig(wearer=0, task="walking", seconds=0.3, seed=0), "transparent")

@@ -36,10 +36,10 @@ velocity and acceleration from a steady-state Kalman filter of a constant-jerk m
 :func:`constant_jerk_gains`) instead of the two cascaded first-order filters. Reason (found
 by splitting the residual cuff torque by band, docs/results/control.md): the cascade's
 acceleration lags the gait by ~8 ms (the 0-5 Hz band) and passes the encoder's quantisation
-at 22-60 Hz through ``B qdd``; the constant-jerk filter has less lag for the same noise. ``torque_rate_cutoff_hz`` (default None = the
-velocity corner) sets the corner of the torque error's filtered difference ``edot`` on its
-own: with the Kalman acceleration a faster one (100-200 Hz) helps, with the difference
-estimator it does not.
+at 22-60 Hz through ``B qdd``; the constant-jerk filter has less lag for the same noise.
+``torque_rate_cutoff_hz`` (default None = the velocity corner) sets the corner of the torque
+error's filtered difference ``edot`` on its own: with the Kalman acceleration a faster one
+(100-200 Hz) helps, with the difference estimator it does not.
 
 The exo links' gravity ``g_exo`` comes from a planar model of the exo links alone
 (:func:`exohil.sim.session.exo_gravity_function`); gravity is linear in the segments'

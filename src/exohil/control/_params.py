@@ -250,7 +250,8 @@ def _check_per_joint(obj, names, *, strict: bool = True, optional: bool = False)
 def _check_type(obj, name: str, kind: type) -> None:
     v = getattr(obj, name)
     if not isinstance(v, kind):
-        raise ParameterError(f"{type(obj).__name__}.{name} must be a {kind.__name__}, got "
+        raise ParameterError(f"{type(obj).__name__}.{name} must be an instance of "
+                             f"{kind.__name__}, got "
                              f"{type(v).__name__}. Fix: {name}={kind.__name__}(...)")
 
 
@@ -690,9 +691,9 @@ class ControllerParams:
                         f"Fix: use {', '.join(f.name for f in dataclasses.fields(cls))}")
                 object.__setattr__(self, name, cls(**v))
             elif not isinstance(v, cls):
-                raise ParameterError(f"ControllerParams.{name} must be a {cls.__name__} (or a "
-                                     f"mapping of its fields), got {type(v).__name__}. Fix: "
-                                     f"{name}={cls.__name__}(...)")
+                raise ParameterError(f"ControllerParams.{name} must be an instance of "
+                                     f"{cls.__name__} (or a mapping of its fields), got "
+                                     f"{type(v).__name__}. Fix: {name}={cls.__name__}(...)")
         _check_positive(self, ("switch_s",), strict=False)
 
     @staticmethod
@@ -731,8 +732,8 @@ class ControllerParams:
                         f"{cls.__name__}. Fix: use "
                         f"{', '.join(f.name for f in dataclasses.fields(cls))}")
                 if not isinstance(base, cls):
-                    raise ParameterError(f"ControllerParams.{g} must be a {cls.__name__}, "
-                                         f"got {type(base).__name__}")
+                    raise ParameterError(f"ControllerParams.{g} must be an instance of "
+                                         f"{cls.__name__}, got {type(base).__name__}")
                 base = dataclasses.replace(base, **upd)
             if g in changes or upd:
                 new[g] = base

@@ -324,6 +324,8 @@ def format_diagnosis(d: dict) -> str:
 
 
 def main(argv=None) -> int:
+    from exohil.control import VelocityEstimator
+    velocity_choices = tuple(m.value for m in VelocityEstimator)
     ap = argparse.ArgumentParser(prog="python -m exohil.studies.control.diagnose",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=30.0)
@@ -340,9 +342,9 @@ def main(argv=None) -> int:
                          "ControllerParams.for_actuator. Default: actuator with --actuator, "
                          "else preset")
     ap.add_argument("--uf-highpass", type=float, default=0.0,
-                    help="ControllerParams.uf_highpass_rad_s")
+                    help="SEALoopParams.uf_highpass_rad_s")
     ap.add_argument("--latency", type=float, default=None,
-                    help="ControllerParams.latency_s (default the simulator preset's)")
+                    help="EstimatorParams.latency_s (default the simulator preset's)")
     ap.add_argument("--ideal-sensors", action="store_true",
                     help="diagnostic: 2^20-line encoders, no noise, no latency (controller "
                          "told so)")
@@ -350,24 +352,24 @@ def main(argv=None) -> int:
                     help="diagnostic: actuator speed limit 30 rad/s and torque limit 100 N*m "
                          "(the torque-speed envelope never binds)")
     ap.add_argument("--no-scale-kz", action="store_true",
-                    help="ControllerParams.scale_K_z_with_w=False")
+                    help="ImpedanceParams.scale_K_z_with_w=False")
     ap.add_argument("--no-scale-kg", action="store_true",
-                    help="ControllerParams.scale_k_g_with_w=False")
+                    help="ImpedanceParams.scale_k_g_with_w=False")
     ap.add_argument("--hold-w", type=float, default=None,
                     help="instead: a holding conflict with w forced to this value while "
                          "held (oracle score), z before / during / after (with the "
                          "actuator and sensor variants given)")
-    ap.add_argument("--velocity", choices=("kinematic", "sea_model"), default=None,
-                    help="ControllerParams.velocity_estimator (default the preset's, "
+    ap.add_argument("--velocity", choices=velocity_choices, default=None,
+                    help="EstimatorParams.velocity_estimator (default the preset's, "
                          "kinematic)")
     ap.add_argument("--sea-inertia", type=float, default=None,
-                    help="ControllerParams.sea_joint_inertia_kgm2 (with --velocity sea_model)")
+                    help="EstimatorParams.sea_joint_inertia_kgm2 (with --velocity sea_model)")
     ap.add_argument("--sea-d-psd", type=float, default=None,
-                    help="ControllerParams.sea_d_psd (with --velocity sea_model)")
+                    help="EstimatorParams.sea_d_psd (with --velocity sea_model)")
     ap.add_argument("--no-sea-envelope", action="store_true",
-                    help="ControllerParams.sea_envelope=False (with --velocity sea_model)")
+                    help="EstimatorParams.sea_envelope=False (with --velocity sea_model)")
     ap.add_argument("--sea-deflection-rate", action="store_true",
-                    help="ControllerParams.sea_deflection_rate=True (eq. uf's deflection "
+                    help="EstimatorParams.sea_deflection_rate=True (eq. uf's deflection "
                          "rate from the SEA model; with --velocity sea_model)")
     ap.add_argument("--encoder-lines", type=int, default=None,
                     help="sensor variant: both encoders with this many lines (quadrature; "
