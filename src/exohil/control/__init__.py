@@ -3,6 +3,12 @@ safety layer (paper section VII), and the transparent-mode and baseline controll
 
 The controllers see :class:`~exohil.interfaces.SensorFrame` objects and an anomaly score,
 nothing else: this package never imports the simulator, the learned modules or the runtime.
+
+Their parameters are :class:`ControllerParams`, a composition of frozen groups
+(:class:`ImpedanceParams`, :class:`ObserverParams`, :class:`EstimatorParams`,
+:class:`SEALoopParams`, :class:`TransparentParams`, :class:`SafetyParams`); the closed sets
+of names are string enums (:class:`Mode`, :class:`DobGain`, :class:`TransparentLaw`,
+:class:`AccelEstimator`, :class:`VelocityEstimator`) that also accept their plain values.
 """
 
 from exohil.control._baseline import JointPD, TransparentController, ZeroTorque
