@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from exohil.control import build_controller
-from exohil.studies.control.testbed import TwoLinkLeg, gait_cycle
 from exohil.interfaces import SensorFrame
 from exohil.machine import machine_info
+from exohil.studies.control.testbed import TwoLinkLeg, gait_cycle
 
 
 class NaiveController:
