@@ -75,3 +75,8 @@ class SafetyFault(ExohilError, RuntimeError):
 
 class StateFileError(ExohilError, ValueError):
     """A corrupt or incompatible saved optimiser/session state."""
+
+
+class ConfigError(DataError):
+    """A study config (TOML file, preset or ``--set``) with an unknown key or a bad value;
+    ``path`` says where the key was set."""

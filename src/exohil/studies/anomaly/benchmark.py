@@ -91,13 +91,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from exohil.data import TASKS
-from exohil.errors import ParameterError
+from exohil.errors import ConfigError, ParameterError
 from exohil.learning.anomaly import (
     INPUTS,
     TEMPLATES,
@@ -113,6 +113,7 @@ from exohil.learning.anomaly import (
     window_labels,
 )
 from exohil.studies.anomaly.source import check_mode, make_source, recording_seed
+from exohil.studies.config import ConfigTable, StudyConfig
 
 SCENARIOS = ("asynchronisation", "imbalance", "holding")
 SEVERITIES = ("low", "medium", "high")
@@ -128,7 +129,8 @@ __all__ = ["BenchConfig", "check_config", "CALIBRATIONS", "FUSIONS", "QUICK", "F
            "run_benchmark", "run_validation", "train_from_source", "train_anomaly_model",
            "windows_of", "auc", "log_z", "fuse_z", "max_over_short", "SCORE_POOL_S",
            "wearer_bootstrap_auc", "supervised_ceiling", "supervised_ceiling_cnn",
-           "window_summary_features", "feature_z_scores", "ABLATIONS", "detector_specs"]
+           "window_summary_features", "feature_z_scores", "ABLATIONS", "detector_specs",
+           "CONFIG", "ValidationConfig", "configure"]
 
 
 #: Default of ``BenchConfig.score_pool_s`` and of :func:`train_anomaly_model`: one 20 ms
@@ -1394,3 +1396,91 @@ def figure_data(roc, test, dets, names, cfg, med=None, tpl=None) -> dict:
             "threshold": float(det.threshold_),
             "mode": cfg.mode if source_is_sim(rec) else "stand-in"}
     return out
+
+
+@dataclass(frozen=True)
+class ValidationConfig:
+    """Which protocol ``exohil anomaly benchmark`` runs: the held-out benchmark
+    (:func:`run_benchmark`) or, with ``validate``, the k-fold validation over the training
+    wearers (:func:`run_validation` with ``folds`` folds)."""
+
+    validate: bool = False
+    folds: int = 4
+
+
+_CONFIG_HELP = {
+    "n_train": "Training wearers.",
+    "n_test": "Held-out wearers; the cohort is drawn with n_train + n_test wearers (another "
+              "draw for another size). Not with validate.",
+    "seconds_train": "Simulated seconds per training recording (wearer and task).",
+    "seconds_test": "Simulated seconds per test recording.",
+    "epochs": "Training epochs of each VAE.",
+    "test_tasks": "Tasks of the test recordings.",
+    "warmup_s": "Seconds simulated before a recording starts.",
+    "scenarios": "Conflict scenarios (asynchronisation, imbalance, holding).",
+    "severities": "Conflict severities (low, medium, high; medium is the headline).",
+    "window_s": "Window length (s).",
+    "stride_s": "Window stride (s).",
+    "feature_rate_hz": "Rate inside a window after block averaging (Hz).",
+    "iforest_trees": "Trees of the isolation-forest baseline.",
+    "timing_reps": "Repetitions of the one-window timing.",
+    "seed": "Seed of cohort, simulation and training (the --seed option).",
+    "source": "Recordings: auto | sim | synthetic (the --source option).",
+    "mode": "Recording mode of the test and calibration recordings: normative (the robot "
+            "assists, as in use) | transparent.",
+    "train_mode": "Recording mode of the training recordings: normative | transparent.",
+    "torque": "Torque channels: spring | dob | spring+dob (dob = the controller's "
+              "disturbance observer; normative recordings only).",
+    "calibration": "wearer (score / the held-out wearer's normal median) | none (raw score).",
+    "template": "Phase-template deviation channels: torque | torque+angle | none (the "
+                "paper's raw windows); templates from each wearer's normal walking.",
+    "short_window_s": "Also measure the multi-scale variant: a second VAE per input on "
+                      "windows of this length (s), fused with the long one "
+                      "(variants.multiscale_*); \"none\" = off.",
+    "score_pool_s": "Score of the 1 s detectors: the largest mean squared error over runs "
+                    "of this length (s) inside the window; \"none\" = the window's mean "
+                    "squared error, eq. (s).",
+    "n_boot": "Resamples of the wearer bootstrap of the headline AUCs.",
+    "ablation": "The detectors: modalities (both = the multimodal detector, torque = the "
+                "interaction torque alone, encoder = the angle and phase alone, plus "
+                "both_channels, the paper's channel layout) | channels (the channel subsets "
+                "of the paper's layout).",
+    "supervised_ceiling": "With validate: also fit supervised classifiers on the other "
+                          "folds' labels (gradient boosting, a small CNN): what the windows "
+                          "carry (supervised_ceiling in the JSON).",
+    "extra": "Keyword arguments of the VAEs, as a table: [extra.vae] seed = 1 trains the "
+             "VAEs with their own seed (default: seed).",
+    "validate": "Run the k-fold validation over the training wearers instead of the "
+                "held-out benchmark (how the settings were chosen).",
+    "folds": "Folds of the validation.",
+}
+
+#: The keys of ``exohil anomaly benchmark --config`` (:mod:`exohil.studies.config`).
+CONFIG = StudyConfig("anomaly", "exohil anomaly benchmark", (BenchConfig, ValidationConfig),
+                     _CONFIG_HELP)
+
+
+def configure(table: ConfigTable | None = None, *, quick: bool = False,
+              seed: int | None = None, source: str | None = None
+              ) -> tuple[BenchConfig, ValidationConfig]:
+    """The benchmark's configuration: :data:`QUICK` or :data:`FULL`, then the config
+    ``table`` (:func:`exohil.studies.config.load_config` with :data:`CONFIG`), then ``seed``
+    and ``source`` when given. Checked (:func:`check_config`)."""
+    cfg, run = QUICK if quick else FULL, ValidationConfig()
+    if table is not None:
+        cfg, run = table.apply(cfg, run)
+        if run.validate and "n_test" in table:
+            raise ConfigError("n_test sets the benchmark's held-out wearers; the validation "
+                              "never uses them", path=table.origins["n_test"],
+                              fix="drop n_test or validate")
+    if seed is not None:
+        cfg = replace(cfg, seed=seed)
+    if source is not None:
+        cfg = replace(cfg, source=source)
+    if cfg.supervised_ceiling and not run.validate:
+        raise ConfigError("supervised_ceiling is a validation diagnostic (it needs labelled "
+                          "folds)", path=table.origins.get("supervised_ceiling")
+                          if table is not None else None,
+                          fix="add validate = true (--config validate)")
+    check_config(cfg)
+    return cfg, run

@@ -24,17 +24,19 @@ on the ticks farther than ``pad_s`` from any tick whose command the actuator did
 
 The controller's internals are read through ``simulate``'s ``score_fn`` hook (called before
 every control step, so the record of tick k is the state the controller left at tick k-1);
-nothing in the control loop changes. Run it as ``python -m exohil.studies.control.diagnose``.
+nothing in the control loop changes. The command is ``exohil control diagnose``; its hardware
+and controller variants are the fields of :class:`DiagnoseConfig` (:func:`diagnose_setup`).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
 
 import numpy as np
+
+from exohil.errors import ParameterError
+from exohil.studies.config import StudyConfig
 
 BAND_EDGES_HZ = (0.0, 2.0, 5.0, 10.0, 14.0, 22.0, 35.0, 60.0, 500.0)
 
@@ -323,152 +325,118 @@ def format_diagnosis(d: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    from exohil.control import VelocityEstimator
-    velocity_choices = tuple(m.value for m in VelocityEstimator)
-    ap = argparse.ArgumentParser(prog="python -m exohil.studies.control.diagnose",
-                                 description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=30.0)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--heel-strike-delay", type=float, default=None,
-                    help="s; default: the simulator's (30 ms)")
-    ap.add_argument("--B", type=float, default=None, help="rotor inertia, kg*m^2")
-    ap.add_argument("--actuator", default=None,
-                    help="a named actuator class (exohil.dynamics.sea.ACTUATOR_CLASSES: "
-                         "gear100, gear70, gear50, gear70-30nm)")
-    ap.add_argument("--gains", choices=("preset", "actuator"), default=None,
-                    help="preset: the simulator preset's K_z and deflection filter (tuned "
-                         "for the default class; K_v follows B); actuator: re-derived by "
-                         "ControllerParams.for_actuator. Default: actuator with --actuator, "
-                         "else preset")
-    ap.add_argument("--uf-highpass", type=float, default=0.0,
-                    help="SEALoopParams.uf_highpass_rad_s")
-    ap.add_argument("--latency", type=float, default=None,
-                    help="EstimatorParams.latency_s (default the simulator preset's)")
-    ap.add_argument("--ideal-sensors", action="store_true",
-                    help="diagnostic: 2^20-line encoders, no noise, no latency (controller "
-                         "told so)")
-    ap.add_argument("--no-envelope", action="store_true",
-                    help="diagnostic: actuator speed limit 30 rad/s and torque limit 100 N*m "
-                         "(the torque-speed envelope never binds)")
-    ap.add_argument("--no-scale-kz", action="store_true",
-                    help="ImpedanceParams.scale_K_z_with_w=False")
-    ap.add_argument("--no-scale-kg", action="store_true",
-                    help="ImpedanceParams.scale_k_g_with_w=False")
-    ap.add_argument("--hold-w", type=float, default=None,
-                    help="instead: a holding conflict with w forced to this value while "
-                         "held (oracle score), z before / during / after (with the "
-                         "actuator and sensor variants given)")
-    ap.add_argument("--velocity", choices=velocity_choices, default=None,
-                    help="EstimatorParams.velocity_estimator (default the preset's, "
-                         "kinematic)")
-    ap.add_argument("--sea-inertia", type=float, default=None,
-                    help="EstimatorParams.sea_joint_inertia_kgm2 (with --velocity sea_model)")
-    ap.add_argument("--sea-d-psd", type=float, default=None,
-                    help="EstimatorParams.sea_d_psd (with --velocity sea_model)")
-    ap.add_argument("--no-sea-envelope", action="store_true",
-                    help="EstimatorParams.sea_envelope=False (with --velocity sea_model)")
-    ap.add_argument("--sea-deflection-rate", action="store_true",
-                    help="EstimatorParams.sea_deflection_rate=True (eq. uf's deflection "
-                         "rate from the SEA model; with --velocity sea_model)")
-    ap.add_argument("--encoder-lines", type=int, default=None,
-                    help="sensor variant: both encoders with this many lines (quadrature; "
-                         "the simulator's 2048 by default), noise 0.3 counts and the 1 ms "
-                         "latency kept, the controller told the resolution")
-    ap.add_argument("--motor-encoder-on-shaft", action="store_true",
-                    help="sensor variant: the motor encoder on the motor shaft (finer by the "
-                         "gear ratio; SensorParams(motor_encoder_at_joint=False)), the SEA "
-                         "model told its resolution")
-    ap.add_argument("--cohort", default=None,
-                    help="a cohort file (exohil cohort generate); default: the documented "
-                         "1-wearer cohort")
-    ap.add_argument("--wearer", type=int, default=0)
-    ap.add_argument("--velocity-floor", action="store_true",
-                    help="instead: the linear causal velocity estimate's floor on this loop "
-                         "(least-squares FIR on the encoders, fitted to the true velocity of "
-                         "--train-wearers, scored on --wearer)")
-    ap.add_argument("--train-wearers", default="1,2,3",
-                    help="with --velocity-floor: comma-separated wearer indices")
-    ap.add_argument("--taps", type=int, default=100,
-                    help="with --velocity-floor: FIR length (ticks)")
-    ap.add_argument("--json", action="store_true")
-    a = ap.parse_args(argv)
+@dataclasses.dataclass(frozen=True)
+class DiagnoseConfig:
+    """Actuator, sensor and controller variants of a diagnosis run (the keys of
+    ``exohil control diagnose --config``); :func:`diagnose_setup` turns them into the run's
+    ``SEAParams``, ``ControllerParams`` and ``SensorParams``. None = the simulator's default.
+    """
+
+    #: rotor inertia B (kg*m^2)
+    B_kgm2: float | None = None
+    #: a named actuator class (exohil.dynamics.sea.ACTUATOR_CLASSES)
+    actuator: str | None = None
+    #: "preset" | "actuator"; None: "actuator" with ``actuator``, else "preset"
+    gains: str | None = None
+    uf_highpass_rad_s: float = 0.0
+    latency_s: float | None = None
+    ideal_sensors: bool = False
+    envelope: bool = True
+    scale_K_z_with_w: bool | None = None
+    scale_k_g_with_w: bool | None = None
+    velocity_estimator: str | None = None
+    sea_joint_inertia_kgm2: float | None = None
+    sea_d_psd: float | None = None
+    sea_envelope: bool | None = None
+    sea_deflection_rate: bool | None = None
+    encoder_lines: int | None = None
+    motor_encoder_on_shaft: bool = False
+
+    def __post_init__(self):
+        if self.gains not in (None, "preset", "actuator"):
+            raise ParameterError(f"gains must be preset or actuator, got {self.gains!r}")
+        if self.velocity_estimator not in (None, "kinematic", "sea_model"):
+            raise ParameterError("velocity_estimator must be kinematic or sea_model, got "
+                                 f"{self.velocity_estimator!r}")
+        if self.encoder_lines is not None:
+            if self.ideal_sensors or self.motor_encoder_on_shaft:
+                raise ParameterError("encoder_lines excludes ideal_sensors and "
+                                     "motor_encoder_on_shaft. Fix: set one sensor variant")
+            if self.encoder_lines < 1:
+                raise ParameterError(f"encoder_lines must be >= 1, got {self.encoder_lines}")
+        if self.motor_encoder_on_shaft and self.ideal_sensors:
+            raise ParameterError("motor_encoder_on_shaft and ideal_sensors exclude each "
+                                 "other. Fix: set one sensor variant")
+
+
+def diagnose_setup(cfg: DiagnoseConfig | None = None):
+    """``(sea, params, sensors)`` of a diagnosis run: ``SEAParams``, ``ControllerParams``
+    (the simulator preset told the variants' sensors; re-derived for the actuator with
+    ``gains="actuator"``) and ``SensorParams`` (None: the simulator's sensors)."""
     from exohil.control import ControllerParams
     from exohil.dynamics import SEAParams
     from exohil.dynamics.sea import actuator_class
     from exohil.sim.sensors import SensorParams
     from exohil.studies.control.simulated import simulator_params
-    sea_kw = {} if a.B is None else {"inertia_kgm2": a.B}
-    if a.no_envelope:
+    cfg = DiagnoseConfig() if cfg is None else cfg
+    sea_kw = {} if cfg.B_kgm2 is None else {"inertia_kgm2": cfg.B_kgm2}
+    if not cfg.envelope:
         sea_kw.update(speed_limit_rad_s=30.0, torque_limit_nm=100.0)
-    sea = SEAParams(**sea_kw) if a.actuator is None else dataclasses.replace(
-        actuator_class(a.actuator), **sea_kw)
-    kw = {"uf_highpass_rad_s": a.uf_highpass}
-    if a.latency is not None:
-        kw["latency_s"] = a.latency
+    sea = SEAParams(**sea_kw) if cfg.actuator is None else dataclasses.replace(
+        actuator_class(cfg.actuator), **sea_kw)
+    kw = {"uf_highpass_rad_s": cfg.uf_highpass_rad_s}
+    if cfg.latency_s is not None:
+        kw["latency_s"] = cfg.latency_s
     sensors = None
-    if a.ideal_sensors:
+    if cfg.ideal_sensors:
         sensors = SensorParams(encoder_lines=2 ** 20, encoder_noise_counts=0.0,
                                latency_ticks=0)
         kw.update(encoder_lines=2 ** 20, latency_s=0.5e-3,
                   deflection_resolution_rad=2.0 * math.pi / 2 ** 22)
-    if a.encoder_lines is not None:
-        if a.ideal_sensors or a.motor_encoder_on_shaft:
-            ap.error("--encoder-lines excludes --ideal-sensors and --motor-encoder-on-shaft")
-        if a.encoder_lines < 1:
-            ap.error("--encoder-lines must be >= 1")
-        sensors = SensorParams(encoder_lines=a.encoder_lines)
-        kw.update(encoder_lines=a.encoder_lines,
+    if cfg.encoder_lines is not None:
+        sensors = SensorParams(encoder_lines=cfg.encoder_lines)
+        kw.update(encoder_lines=cfg.encoder_lines,
                   deflection_resolution_rad=sensors.joint_resolution_rad)
-    if a.motor_encoder_on_shaft:
-        if a.ideal_sensors:
-            ap.error("--motor-encoder-on-shaft and --ideal-sensors exclude each other")
+    if cfg.motor_encoder_on_shaft:
         sensors = SensorParams(motor_encoder_at_joint=False)
         kw["sea_theta_resolution_rad"] = (sensors.joint_resolution_rad
                                           / float(sea.gear_ratio))
-    if a.no_scale_kz:
-        kw["scale_K_z_with_w"] = False
-    if a.no_scale_kg:
-        kw["scale_k_g_with_w"] = False
-    if a.velocity is not None:
-        kw["velocity_estimator"] = a.velocity
-    if a.sea_inertia is not None:
-        kw["sea_joint_inertia_kgm2"] = a.sea_inertia
-    if a.sea_d_psd is not None:
-        kw["sea_d_psd"] = a.sea_d_psd
-    if a.no_sea_envelope:
-        kw["sea_envelope"] = False
-    if a.sea_deflection_rate:
-        kw["sea_deflection_rate"] = True
+    for key in ("scale_K_z_with_w", "scale_k_g_with_w", "velocity_estimator",
+                "sea_joint_inertia_kgm2", "sea_d_psd", "sea_envelope", "sea_deflection_rate"):
+        if getattr(cfg, key) is not None:
+            kw[key] = getattr(cfg, key)
     p = simulator_params(sea, **kw)
-    gains = a.gains or ("actuator" if a.actuator is not None else "preset")
+    gains = cfg.gains or ("actuator" if cfg.actuator is not None else "preset")
     if gains == "actuator":
         p = ControllerParams.for_actuator(sea, p)
-    if a.hold_w is not None:
-        from exohil.studies.control.simulated import default_cohort, sim_hold_at_weight
-        print(json.dumps(sim_hold_at_weight(default_cohort(), a.hold_w, seed=a.seed,
-                                            params=p, sea=sea, sensor_params=sensors)))
-        return 0
-    ds = None
-    if a.cohort is not None:
-        from exohil.data import Dataset
-        ds = Dataset.load(a.cohort)
-    if a.velocity_floor:
-        tw = tuple(int(x) for x in a.train_wearers.split(",") if x.strip())
-        print(json.dumps(velocity_floor(ds, a.wearer, tw, taps=a.taps, seconds=a.seconds,
-                                        seed=a.seed, params=p, sea=sea,
-                                        sensor_params=sensors)))
-        return 0
-    d = residual_diagnosis(ds, a.wearer, seconds=a.seconds, seed=a.seed,
-                           heel_strike_delay_s=a.heel_strike_delay, params=p, sea=sea,
-                           sensor_params=sensors)
-    if a.json:
-        print(json.dumps(d))
-    else:
-        print(json.dumps(d["metrics"]))
-        print(format_diagnosis(d))
-    return 0
+    return sea, p, sensors
 
 
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+#: The keys of ``exohil control diagnose --config`` (:mod:`exohil.studies.config`).
+CONFIG = StudyConfig("diagnose", "exohil control diagnose", (DiagnoseConfig,), {
+    "B_kgm2": "Rotor inertia B (kg*m^2).",
+    "actuator": "A named actuator class (exohil.dynamics.sea.ACTUATOR_CLASSES: gear100, "
+                "gear70, gear50, gear70-30nm).",
+    "gains": "preset: the simulator preset's K_z and deflection filter (K_v follows B); "
+             "actuator: re-derived by ControllerParams.for_actuator. Default: actuator with "
+             "an actuator class, else preset.",
+    "uf_highpass_rad_s": "ControllerParams.uf_highpass_rad_s.",
+    "latency_s": "ControllerParams.latency_s (default: the simulator preset's).",
+    "ideal_sensors": "2^20-line encoders, no noise, no latency (the controller told so).",
+    "envelope": "false: actuator speed limit 30 rad/s and torque limit 100 N*m (the "
+                "torque-speed envelope never binds).",
+    "scale_K_z_with_w": "ControllerParams.scale_K_z_with_w (default: the preset's).",
+    "scale_k_g_with_w": "ControllerParams.scale_k_g_with_w (default: the preset's).",
+    "velocity_estimator": "ControllerParams.velocity_estimator: kinematic | sea_model "
+                          "(default: the preset's).",
+    "sea_joint_inertia_kgm2": "ControllerParams.sea_joint_inertia_kgm2 (sea_model).",
+    "sea_d_psd": "ControllerParams.sea_d_psd (sea_model).",
+    "sea_envelope": "ControllerParams.sea_envelope (sea_model).",
+    "sea_deflection_rate": "ControllerParams.sea_deflection_rate: eq. uf's deflection rate "
+                           "from the SEA model (sea_model).",
+    "encoder_lines": "Both encoders with this many lines (quadrature; the simulator has "
+                     "2048), noise 0.3 counts and 1 ms latency, the controller told the "
+                     "resolution.",
+    "motor_encoder_on_shaft": "The motor encoder on the motor shaft (finer by the gear "
+                              "ratio), the SEA model told its resolution.",
+})

@@ -30,13 +30,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from exohil.errors import ParameterError
 from exohil.machine import machine_info
+from exohil.studies.config import StudyConfig
 
 METHODS = ("exohil", "authors_bayes_opt", "cmaes", "random")
 #: Extra entries (beyond the four compared methods): HILBayesOpt variants.
@@ -353,3 +354,28 @@ def _run_sim_benchmark(*, quick, backend, n_jobs, methods, n_wearers, seeds, min
         "machine": machine_info(),
     })
     return summary, runs
+
+
+@dataclass(frozen=True)
+class HILBenchConfig:
+    """Research switches of ``exohil hil benchmark``: the evaluator and the acquisition
+    starts of ``authors_bayes_opt`` (arguments of :func:`run_hil_benchmark`)."""
+
+    evaluator: str = "surrogate"
+    authors_starts: int = AUTHORS_STARTS
+
+    def __post_init__(self):
+        if self.evaluator not in ("surrogate", "simulator"):
+            raise ParameterError(f"evaluator must be 'surrogate' or 'simulator', got "
+                                 f"{self.evaluator!r}")
+        if self.authors_starts < 1:
+            raise ParameterError(f"authors_starts must be >= 1, got {self.authors_starts}")
+
+
+#: The keys of ``exohil hil benchmark --config`` (:mod:`exohil.studies.config`).
+CONFIG = StudyConfig(
+    "hil", "exohil hil benchmark", (HILBenchConfig,),
+    {"evaluator": "surrogate (the fast model of exohil.studies.hil.surrogate) | simulator "
+                  "(the 1 kHz closed loop; default methods exohil, cmaes, random).",
+     "authors_starts": "L-BFGS-B starts of authors_bayes_opt's acquisition (bayes_opt's "
+                       "default 10; the number is recorded in method_settings)."})

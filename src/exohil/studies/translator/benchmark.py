@@ -45,13 +45,15 @@ from exohil.learning.translator import (
 )
 from exohil.machine import machine_info
 from exohil.runtime.parallel import map_tasks
+from exohil.studies.config import StudyConfig
 
 MODELS: tuple[str, ...] = ("ridge", "knn", "gpr", "xgboost", "gboost", "svm", "nn", "mean")
 DISCRETE_INPUT_KERNELS = 20
 
 __all__ = ["DISCRETE_INPUT_KERNELS", "FoldJob", "MODELS", "TranslationProblem",
            "TranslatorBenchmark", "benchmark_dataset", "count_jobs", "make_model",
-           "make_problems", "run_benchmark", "run_fold", "tables_text"]
+           "make_problems", "run_benchmark", "run_fold", "tables_text", "CONFIG",
+           "TranslatorBenchConfig"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -417,3 +419,34 @@ def count_jobs(n_wearers: int, kernels: Sequence[int], discrete_kernels: Sequenc
     n_problems = sum(len(kernels) if t in RHYTHMIC_TASKS else len(discrete_kernels)
                      for t in tasks)
     return int(n_problems * n_wearers * len(models))
+
+
+@dataclass(frozen=True)
+class TranslatorBenchConfig:
+    """Research switches of ``exohil translator benchmark``: the generated cohort's variant
+    (``null``: each wearer's tasks drawn independently, so no model should beat the mean;
+    ``iid``: no moment matching of the cohort's draws), the models and the encoded joints."""
+
+    null: bool = False
+    iid: bool = False
+    models: tuple[str, ...] = MODELS
+    joints: tuple[str, ...] = ("hip_l", "knee_l")
+
+    def __post_init__(self):
+        unknown = [m for m in self.models if m not in MODELS]
+        if unknown or not self.models:
+            raise ParameterError(f"unknown model(s) {', '.join(unknown) or '(none given)'}; "
+                                 f"use {','.join(MODELS)}")
+        if not self.joints:
+            raise ParameterError("joints must name at least one joint, e.g. hip_l, knee_l")
+
+
+#: The keys of ``exohil translator benchmark --config`` (:mod:`exohil.studies.config`).
+CONFIG = StudyConfig(
+    "translator", "exohil translator benchmark", (TranslatorBenchConfig,),
+    {"null": "Generate the null cohort (each wearer's tasks drawn independently): no model "
+             "should beat the mean. Without --data only.",
+     "iid": "Generate i.i.d. wearers (no moment matching of the cohort's draws). Without "
+            "--data only.",
+     "models": f"Models to compare, a subset of {', '.join(MODELS)}.",
+     "joints": "Encoded joints."})
