@@ -1,6 +1,7 @@
 """The ``exohil`` command: a thin layer over the library (parse, call, print, exit code).
 
-Each group of commands lives in its own module and registers itself on the apps below.
+Commands are spelled noun then verb (``exohil anomaly benchmark``); each noun is one module
+that registers its commands on its own sub-app below.
 """
 
 from __future__ import annotations
@@ -12,16 +13,24 @@ from exohil import __version__
 app = typer.Typer(name="exohil", no_args_is_help=True, add_completion=False,
                   help="Learning to assist different wearers in multitasks: SEA exoskeleton "
                        "HIL optimisation, conflict detection and task translation.")
-cohort_app = typer.Typer(no_args_is_help=True, help="Generate and inspect the virtual cohort.")
-data_app = typer.Typer(no_args_is_help=True, help="Bring your own recordings.")
-train_app = typer.Typer(no_args_is_help=True, help="Train the learned modules.")
-benchmark_app = typer.Typer(no_args_is_help=True, help="Benchmarks against baselines.")
-figure_app = typer.Typer(no_args_is_help=True, help="Save the figures of the report.")
-app.add_typer(cohort_app, name="cohort")
-app.add_typer(data_app, name="data")
-app.add_typer(train_app, name="train")
-app.add_typer(benchmark_app, name="benchmark")
-app.add_typer(figure_app, name="figure")
+
+
+def _group(name: str, text: str) -> typer.Typer:
+    sub = typer.Typer(no_args_is_help=True, help=text)
+    app.add_typer(sub, name=name)
+    return sub
+
+
+cohort_app = _group("cohort", "Generate, inspect and plot a virtual cohort.")
+data_app = _group("data", "Bring your own recordings.")
+dmp_app = _group("dmp", "Dynamic movement primitives: encode recordings as DMP weights.")
+sim_app = _group("sim", "Simulate a wearer in the exoskeleton.")
+anomaly_app = _group("anomaly", "The conflict detector (paper sec. V): train and benchmark.")
+translator_app = _group("translator", "The task translator: train and benchmark.")
+hil_app = _group("hil", "Human-in-the-loop optimisation: one session, the benchmark.")
+control_app = _group("control", "The variable impedance controller: studies on the SEA "
+                                "testbed and the simulator.")
+report_app = _group("report", "Reports: screenshots, the results pages, the CLI reference.")
 
 
 def _version(value: bool):
@@ -36,17 +45,19 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     """exohil command line."""
 
 
-# Command modules register themselves on import (order = order in --help).
+# Command modules register themselves on import; `demo` is a top-level command.
 from exohil.cli import (  # noqa: E402,F401
-    _anomaly,
-    _cohort,
-    _control,
-    _data,
-    _demo,
-    _encode,
-    _hil,
-    _simulate,
-    _translator,
+    _legacy,
+    anomaly,
+    cohort,
+    control,
+    data,
+    demo,
+    dmp,
+    hil,
+    report,
+    sim,
+    translator,
 )
 
 

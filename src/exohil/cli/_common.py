@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterator
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -61,6 +62,11 @@ def progress_bar(description: str, total: float | None, enabled: bool
         yield lambda n=1: prog.advance(task, n)
 
 
+def error_line(message: str) -> None:
+    """``error: MESSAGE`` on stderr, one line (never wrapped, no markup read from it)."""
+    err_console.print("[bold red]error:[/] " + escape(message), soft_wrap=True)
+
+
 def handle_errors(fn):
     """Decorator: turn exohil errors (and missing files) into a message and exit code 2."""
 
@@ -69,7 +75,44 @@ def handle_errors(fn):
         try:
             return fn(*args, **kwargs)
         except (ExohilError, FileNotFoundError) as exc:
-            err_console.print(f"[bold red]error:[/] {exc}")
+            error_line(str(exc))
             raise typer.Exit(2) from None
 
     return wrapper
+
+
+def config_options_help(study: str) -> str:
+    """Help of a command's ``--config`` option: the presets shipped for ``study``."""
+    from exohil.studies.config import preset_names
+    return ("A study config: a preset (" + ", ".join(preset_names(study)) + ") or a TOML "
+            "file of keys; repeatable, later ones win. Keys: docs/reference/cli.md.")
+
+
+SET_HELP = ("Set one config key, KEY=VALUE (VALUE in TOML; a bare word is a string); "
+            "repeatable, applied after --config.")
+
+
+def load_study_config(study: str, configs: list[str] | None, assignments: list[str] | None):
+    """The checked :class:`~exohil.studies.config.ConfigTable` of ``--config``/``--set``."""
+    from exohil.studies.config import load_config, study_config
+    return load_config(study_config(study), configs or (), assignments or ())
+
+
+def moved_options(moved: dict[str, str]):
+    """A command class that refuses the options in ``moved`` (old name -> new spelling)
+    with one line naming the new spelling and exit code 2."""
+    from typer.core import TyperCommand
+
+    class _Command(TyperCommand):
+        def parse_args(self, ctx, args):
+            for a in args:
+                if a == "--":
+                    break
+                name = a.split("=", 1)[0]
+                if name in moved:
+                    error_line(f"{name} is not an option of {ctx.command_path}; use "
+                               f"{moved[name]}")
+                    ctx.exit(2)
+            return super().parse_args(ctx, args)
+
+    return _Command

@@ -1,4 +1,4 @@
-"""`exohil train anomaly` and `exohil benchmark anomaly`: the conflict detector (paper sec. V)."""
+"""``exohil anomaly train|benchmark``: the conflict detector (paper sec. V)."""
 
 from __future__ import annotations
 
@@ -6,13 +6,23 @@ from pathlib import Path
 
 import typer
 
-from exohil.cli import benchmark_app, train_app
-from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress
+from exohil.cli import anomaly_app
+from exohil.cli._common import (
+    SET_HELP,
+    config_options_help,
+    emit_json,
+    handle_errors,
+    load_study_config,
+    moved_options,
+    progress_bar,
+    say,
+    show_progress,
+)
 
 
-@train_app.command("anomaly")
+@anomaly_app.command("train")
 @handle_errors
-def train_anomaly(
+def anomaly_train(
     cohort: Path = typer.Option(..., "--cohort", help="Cohort file (exohil cohort generate)."),
     out: Path = typer.Option(..., "--out", help="Model file to write (.npz)."),
     inputs: str = typer.Option("both", help="Which of the benchmark's detectors: both (the "
@@ -23,7 +33,7 @@ def train_anomaly(
     ablation: str = typer.Option("modalities", help="What --inputs names: modalities "
                                  "(default; each detector uses exactly the modalities of "
                                  "its name) | channels (the channel subsets of the paper's "
-                                 "layout, the earlier rounds' ablation)."),
+                                 "layout)."),
     window_s: float = typer.Option(1.0, "--window-s", help="Window length (s)."),
     stride_s: float = typer.Option(0.1, "--stride-s", help="Window stride (s)."),
     feature_rate_hz: float = typer.Option(50.0, "--feature-rate-hz",
@@ -43,7 +53,8 @@ def train_anomaly(
     score_pool_s: float | None = typer.Option(
         None, "--score-pool-s", help="Score = the largest mean squared error over runs of "
         "this length (s) inside a window (default: the benchmark's, "
-        "anomaly_bench.SCORE_POOL_S); 0 = the window's mean squared error, eq. (s)."),
+        "exohil.studies.anomaly.benchmark.SCORE_POOL_S); 0 = the window's mean squared "
+        "error, eq. (s)."),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Train the VAE conflict detector on normal recordings of a cohort (all five tasks)."""
@@ -71,94 +82,47 @@ def train_anomaly(
         say(f"wrote {out}")
 
 
-@benchmark_app.command("anomaly")
+#: The benchmark's options that are config keys: old option -> new spelling.
+_MOVED = {
+    "--mode": "--set mode=MODE", "--train-mode": "--set train_mode=MODE",
+    "--torque": "--set torque=SOURCE", "--calibration": "--set calibration=none|wearer",
+    "--template": "--set template=T (--config raw-windows: none)",
+    "--ablation": "--set ablation=A (--config channels)",
+    "--validate": "--config validate", "--folds": "--set folds=N",
+    "--window-s": "--set window_s=S", "--short-window-s": "--set short_window_s=S "
+    "(--config multiscale: 0.4)", "--held-out": "--set n_test=N (--config held-out-12)",
+    "--score-pool-s": "--set score_pool_s=S (--config window-mse: none)",
+    "--vae-seed": "--set extra.vae.seed=N",
+    "--supervised-ceiling": "--config supervised-ceiling",
+}
+
+
+@anomaly_app.command("benchmark", cls=moved_options(_MOVED))
 @handle_errors
-def benchmark_anomaly(
+def anomaly_benchmark(
     quick: bool = typer.Option(False, "--quick", help="Small run (< 60 s)."),
     out: Path | None = typer.Option(None, "--out", help="Directory for the figures."),
-    seed: int = typer.Option(0, help="Seed of cohort, simulation and training."),
-    source: str = typer.Option("auto", help="auto | sim | synthetic (stand-in)."),
-    mode: str = typer.Option("normative", help="Recording mode of the test and calibration "
-                             "recordings: normative | transparent."),
-    train_mode: str = typer.Option("normative", "--train-mode",
-                                   help="Recording mode of the training recordings."),
-    torque: str = typer.Option("spring", help="Torque channels: spring | dob | spring+dob."),
-    calibration: str = typer.Option("wearer", help="wearer (score / the held-out wearer's "
-                                    "normal median) | none (raw score)."),
-    template: str = typer.Option("torque", help="Phase-template deviation channels: torque "
-                                 "(default) | torque+angle | none (the paper's raw windows); "
-                                 "templates from each wearer's normal walking."),
-    ablation: str = typer.Option("modalities", help="The ablation's detectors: modalities "
-                                 "(default: both = the multimodal detector, torque = the "
-                                 "interaction torque alone, encoder = the angle and phase "
-                                 "alone, plus both_channels, the paper's channel layout) | "
-                                 "channels (the channel subsets of the paper's layout; with a "
-                                 "template its torque model uses the encoder phase: the "
-                                 "earlier rounds' numbers)."),
-    validate: bool = typer.Option(False, "--validate", help="Instead: k-fold validation over "
-                                  "the training wearers only (how the settings were chosen)."),
-    folds: int = typer.Option(4, help="Folds of --validate."),
-    window_s: float | None = typer.Option(None, "--window-s", help="Window length (s)."),
-    short_window_s: float | None = typer.Option(
-        None, "--short-window-s", help="Also measure the multi-scale variant: a second VAE "
-        "per input on windows of this length (s), fused with the 1 s one (variants."
-        "multiscale_*; the headline auc is unchanged)."),
-    held_out: int | None = typer.Option(
-        None, "--held-out", help="Held-out wearers of the benchmark (default 6; the cohort "
-        "is then drawn with n_train + N wearers, a different draw). Not with --validate."),
-    score_pool_s: float | None = typer.Option(
-        None, "--score-pool-s", help="Score of the 1 s detectors: the largest mean squared "
-        "error over runs of this length (s) inside the window (default: "
-        "anomaly_bench.SCORE_POOL_S); 0 = the window's mean squared error, eq. (s)."),
-    vae_seed: int | None = typer.Option(
-        None, "--vae-seed", help="Seed of the VAEs' training only (default: --seed, which "
-        "also seeds the cohort and the recordings): the seed spread of the detectors."),
-    supervised_ceiling: bool = typer.Option(
-        False, "--supervised-ceiling", help="With --validate: also fit supervised "
-        "classifiers (the other folds' labels: an oracle) on the same windows, gradient "
-        "boosting on summary features and a small CNN: what the windows carry, to read the "
-        "detector against (supervised_ceiling in the JSON)."),
+    seed: int | None = typer.Option(None, "--seed", help="Seed of cohort, simulation and "
+                                    "training (default 0)."),
+    source: str | None = typer.Option(None, "--source", help="auto | sim | synthetic "
+                                      "(stand-in); default auto."),
+    config: list[str] | None = typer.Option(None, "--config", help=config_options_help(
+        "anomaly")),
+    assignments: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE",
+                                                 help=SET_HELP),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """AUC of the detector on held-out wearers: scenarios x inputs x severities, baselines.
 
-    The protocol before the assisted default: --mode transparent --train-mode transparent
-    --calibration none.
+    With --config validate: the k-fold validation over the training wearers instead.
     """
-    from dataclasses import replace
+    from exohil.studies.anomaly.benchmark import configure, run_benchmark, run_validation
 
-    from exohil.errors import ParameterError
-    from exohil.studies.anomaly.benchmark import (
-        FULL,
-        QUICK,
-        check_config,
-        run_benchmark,
-        run_validation,
-    )
-
-    cfg = replace(QUICK if quick else FULL, seed=seed, source=source, mode=mode,
-                  train_mode=train_mode, torque=torque, calibration=calibration,
-                  template=template, ablation=ablation)
-    if window_s is not None:
-        cfg = replace(cfg, window_s=window_s)
-    if short_window_s is not None:
-        cfg = replace(cfg, short_window_s=short_window_s)
-    if score_pool_s is not None:
-        cfg = replace(cfg, score_pool_s=score_pool_s or None)
-    if vae_seed is not None:
-        cfg = replace(cfg, extra={**cfg.extra, "vae": {**cfg.extra.get("vae", {}),
-                                                       "seed": vae_seed}})
-    if supervised_ceiling:
-        if not validate:
-            raise ParameterError("--supervised-ceiling is a validation diagnostic (it needs "
-                                 "labelled folds). Fix: add --validate")
-        cfg = replace(cfg, supervised_ceiling=True)
-    if held_out is not None:
-        if validate:
-            raise ParameterError("--held-out sets the benchmark's held-out wearers; "
-                                 "--validate never uses them. Fix: drop one of the two")
-        cfg = replace(cfg, n_test=held_out)
-    check_config(cfg)
+    table = load_study_config("anomaly", config, assignments)
+    cfg, run = configure(table, quick=quick, seed=seed, source=source)
+    validate, folds = run.validate, run.folds
+    torque, calibration, template, ablation = (cfg.torque, cfg.calibration, cfg.template,
+                                               cfg.ablation)
     if validate:
         with progress_bar("validate anomaly", 2 * cfg.n_train + folds,
                           show_progress(json_)) as adv:

@@ -1,4 +1,4 @@
-"""``exohil cohort generate|stats`` and ``exohil figure cohort``."""
+"""``exohil cohort generate|stats|plot``: the virtual cohort."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from exohil.cli import cohort_app, figure_app
+from exohil.cli import cohort_app
 from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress
 from exohil.data import TASKS
 
@@ -75,9 +75,9 @@ def cohort_stats_cmd(
                 f"{t['n_rejected']} rejected)")
 
 
-@figure_app.command("cohort")
+@cohort_app.command("plot")
 @handle_errors
-def figure_cohort(
+def cohort_plot(
     file: Path = typer.Argument(..., help="Dataset file."),
     out: Path = typer.Option(..., "--out", help="Image to write (.png, .pdf, .svg)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON summary on stdout."),

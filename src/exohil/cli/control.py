@@ -1,5 +1,5 @@
-"""Commands of the control layer: ``exohil figure impedance``, ``exohil control sweep``,
-``exohil control boundary-layer``. Thin: parse, call exohil.control, print."""
+"""``exohil control sweep|wearers|fallback|boundary-layer|holding|diagnose``: studies of the
+variable impedance controller on the SEA testbed and the simulator."""
 
 from __future__ import annotations
 
@@ -7,12 +7,18 @@ from pathlib import Path
 
 import typer
 
-from exohil.cli import app, figure_app
-from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress
-
-control_app = typer.Typer(no_args_is_help=True,
-                          help="Variable impedance controller: studies on the SEA testbed.")
-app.add_typer(control_app, name="control")
+from exohil.cli import control_app
+from exohil.cli._common import (
+    SET_HELP,
+    config_options_help,
+    emit_json,
+    handle_errors,
+    load_study_config,
+    moved_options,
+    progress_bar,
+    say,
+    show_progress,
+)
 
 
 def _floats(text: str) -> list[float]:
@@ -47,9 +53,9 @@ def _w_timing(t, w, on: float, off: float, w_normal) -> dict:
     return {"w_leaves_s_after_onset": leaves, "w_back_s_after_end": back}
 
 
-@figure_app.command("impedance")
+@control_app.command("holding")
 @handle_errors
-def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to write."),
+def control_holding(out: Path = typer.Option(..., "--out", help="PNG file to write."),
                      plant: str = typer.Option("sim", "--plant",
                                                help="sim (the exohil simulator, wearer 0 "
                                                     "walking) or testbed (2-DoF SEA leg)."),
@@ -118,7 +124,7 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
                "z_rms_normal": float(np.sqrt(np.mean(log["z"][k_norm] ** 2))),
                "z_rms_hold": float(np.sqrt(np.mean(log["z"][k_hold] ** 2))),
                "severity": severity,
-               # the issue's impedance residual (w C_d z, N*m and / RMS tau_e) per segment:
+               # the impedance residual (w C_d z, N*m and / RMS tau_e) per segment:
                # z in rad/s is that residual over the admittance w C_d
                "segments": log.get("segments", {}),
                "faults": log["metrics"].get("faults", [])}
@@ -155,8 +161,8 @@ def figure_impedance(out: Path = typer.Option(..., "--out", help="PNG file to wr
 
 
 _TRANSPARENT_HELP = ("Transparent law on the simulator: kalman (the default: constant-jerk "
-                     "Kalman acceleration, 100 Hz torque-rate corner) or difference (the "
-                     "earlier filtered differences).")
+                     "Kalman acceleration, 100 Hz torque-rate corner) or difference "
+                     "(filtered differences).")
 
 
 @control_app.command("fallback")
@@ -210,8 +216,8 @@ def control_wearers(cohort: Path | None = typer.Option(None, "--cohort",
                                                            help=_TRANSPARENT_HELP),
                     seed: int = typer.Option(0),
                     json: bool = typer.Option(False, "--json", help="One JSON object.")):
-    """The issue-5 ratios (normative residual, observer error, transparency) per wearer of a
-    cohort, with median / min / max and how many wearers meet each target."""
+    """The closed-loop ratios (normative residual, observer error, transparency) per wearer of
+    a cohort, with median / min / max and how many wearers meet each target."""
     from exohil.studies.control.simulated import per_wearer
 
     ds = _cohort(cohort)
@@ -353,3 +359,102 @@ def control_boundary_layer(stiffness: float = typer.Option(635.0, "--K",
             f"{r['settling_time_s']:.3g} |")
     if json:
         emit_json({"K": stiffness, "rows": rows})
+
+
+#: The diagnosis's hardware and controller variants are config keys: old option -> spelling.
+_DIAGNOSE_MOVED = {
+    "--B": "--set B_kgm2=B", "--actuator": "--set actuator=NAME",
+    "--gains": "--set gains=preset|actuator", "--uf-highpass": "--set uf_highpass_rad_s=X",
+    "--latency": "--set latency_s=S", "--ideal-sensors": "--config ideal-sensors",
+    "--no-envelope": "--config no-envelope", "--no-scale-kz": "--set scale_K_z_with_w=false",
+    "--no-scale-kg": "--set scale_k_g_with_w=false",
+    "--velocity": "--set velocity_estimator=NAME (--config sea-model)",
+    "--sea-inertia": "--set sea_joint_inertia_kgm2=X", "--sea-d-psd": "--set sea_d_psd=X",
+    "--no-sea-envelope": "--set sea_envelope=false",
+    "--sea-deflection-rate": "--set sea_deflection_rate=true",
+    "--encoder-lines": "--set encoder_lines=N (--config encoder-8192)",
+    "--motor-encoder-on-shaft": "--set motor_encoder_on_shaft=true",
+}
+
+
+@control_app.command("diagnose", cls=moved_options(_DIAGNOSE_MOVED))
+@handle_errors
+def control_diagnose(
+    cohort: Path | None = typer.Option(None, "--cohort", help="Dataset file (default: the "
+                                       "docs' 1-wearer cohort)."),
+    wearer: int = typer.Option(0, "--wearer", help="Wearer index."),
+    seconds: float | None = typer.Option(None, "--seconds", help="Seconds per run (default "
+                                         "30; 16 with --hold-w)."),
+    seed: int = typer.Option(0, "--seed", help="Seed."),
+    heel_strike_delay: float | None = typer.Option(
+        None, "--heel-strike-delay", help="Heel-strike detection delay the reference "
+        "compensates (s; default: the simulator's, 30 ms). Residual diagnosis only."),
+    velocity_floor: bool = typer.Option(
+        False, "--velocity-floor", help="Instead: the floor of a linear causal velocity "
+        "estimate on this loop (least-squares FIR on the encoders, fitted to the true "
+        "velocity of --train-wearers, scored on --wearer)."),
+    train_wearers: str = typer.Option("1,2,3", "--train-wearers", help="With "
+                                      "--velocity-floor: comma-separated wearer indices."),
+    taps: int = typer.Option(100, "--taps", help="With --velocity-floor: FIR length "
+                             "(ticks)."),
+    hold_w: float | None = typer.Option(
+        None, "--hold-w", help="Instead: a holding conflict with w forced to this value "
+        "while held (oracle score): z before / during / after."),
+    config: list[str] | None = typer.Option(None, "--config", help=config_options_help(
+        "diagnose")),
+    assignments: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE",
+                                                 help=SET_HELP),
+    json: bool = typer.Option(False, "--json", help="One JSON object."),
+):
+    """The impedance-model residual on the simulator split into its terms and frequency
+    bands (exohil.studies.control.diagnose); or the velocity estimate's floor; or the
+    controller through a hold at a fixed w."""
+    from exohil.errors import ParameterError
+    from exohil.studies.control import diagnose as dg
+
+    if velocity_floor and hold_w is not None:
+        raise ParameterError("--velocity-floor and --hold-w are two analyses. Fix: give one")
+    if heel_strike_delay is not None and (velocity_floor or hold_w is not None):
+        raise ParameterError("--heel-strike-delay applies to the residual diagnosis; the "
+                             "velocity floor and the hold run the simulator's delay. Fix: "
+                             "drop it")
+    cfg = load_study_config("diagnose", config, assignments).apply(dg.DiagnoseConfig())
+    sea, params, sensors = dg.diagnose_setup(cfg)
+    ds = None if cohort is None else _cohort(cohort)      # None: the studies' default cohort
+    if hold_w is not None:
+        from exohil.studies.control import simulated
+        kw = {} if seconds is None else {"seconds": seconds}
+        res = simulated.sim_hold_at_weight(_cohort(None) if ds is None else ds, hold_w,
+                                           wearer, seed=seed, params=params, sea=sea,
+                                           sensor_params=sensors, **kw)
+        say(f"w held at {res['w_hold_target']:g} (mean {res['w_mean_hold']:.3f}) over "
+            f"{res['hold_s'][0]:.2f}-{res['hold_s'][1]:.2f} s; z RMS normal / hold / after "
+            f"{res['z_rms_normal']:.3f} / {res['z_rms_hold']:.3f} / {res['z_rms_after']:.3f} "
+            f"rad/s; saturated ticks {res['saturated_ticks']}, faults "
+            f"{','.join(res['faults']) or 'none'}")
+    elif velocity_floor:
+        tw = tuple(int(x) for x in train_wearers.split(",") if x.strip())
+        res = dg.velocity_floor(ds, wearer, tw, taps=taps,
+                                seconds=30.0 if seconds is None else seconds, seed=seed,
+                                params=params, sea=sea, sensor_params=sensors)
+        law = res["law"]
+        say(f"velocity error RMS (rad/s) and its floor on the residual (% of RMS(tau_e) "
+            f"{res['tau_e_rms_nm']:.2f} N*m): the law {law['velocity_error_rms_rad_s']:.4f}"
+            f" / {law['floor_pct']:.1f} %")
+        for kind, r in res["fir"].items():
+            o, s = r["other_wearers"], r["same_wearer"]
+            say(f"  FIR on {kind:10s} other wearers {o['velocity_error_rms_rad_s']:.4f} / "
+                f"{o['floor_pct']:.1f} %, same wearer {s['velocity_error_rms_rad_s']:.4f} / "
+                f"{s['floor_pct']:.1f} %")
+    else:
+        res = dg.residual_diagnosis(ds, wearer,
+                                    seconds=30.0 if seconds is None else seconds, seed=seed,
+                                    heel_strike_delay_s=heel_strike_delay, params=params,
+                                    sea=sea, sensor_params=sensors)
+        m = res["metrics"]
+        say(f"impedance residual {100 * m['impedance_residual_ratio']:.1f} %, observer error "
+            f"{100 * m['dob_error_ratio']:.1f} %, w_min {m['w_min']:.2f}, saturated ticks "
+            f"{m['saturated_ticks']}, faults {','.join(m['faults']) or 'none'}")
+        say(dg.format_diagnosis(res))
+    if json:
+        emit_json(res)

@@ -1,4 +1,4 @@
-"""``exohil data ...``: bring your own recordings."""
+"""``exohil data import``: bring your own recordings."""
 
 from __future__ import annotations
 

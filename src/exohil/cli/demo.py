@@ -51,18 +51,3 @@ def demo(
         say(f"report: {out / 'report.html'}   metrics: {out / 'metrics.json'}")
         for k, v in metrics["timing_s"].items():
             say(f"  {k:12s} {v:7.1f} s")
-
-
-@app.command("screenshot")
-@handle_errors
-def screenshot(
-    report: Path = typer.Argument(..., help="An HTML report (e.g. exohil-demo/report.html)."),
-    out: Path = typer.Option(Path("report.png"), "--out", help="PNG to write."),
-    width: int = typer.Option(1200, "--width"),
-    height: int = typer.Option(4000, "--height"),
-):
-    """Render a report in headless Chromium (Debian's package) and save a screenshot."""
-    from exohil.report.browser import screenshot as shot
-
-    r = shot(report, out, width=width, height=height)
-    say(f"wrote {r['png']}")

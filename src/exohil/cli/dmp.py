@@ -1,4 +1,4 @@
-"""``exohil encode FILE``: fit DMP weights to columns of a recording (thin layer)."""
+"""``exohil dmp encode FILE``: fit DMP weights to columns of a recording."""
 
 from __future__ import annotations
 
@@ -6,11 +6,11 @@ from pathlib import Path
 
 import typer
 
-from exohil.cli import app
+from exohil.cli import dmp_app
 from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress
 
 
-@app.command("encode")
+@dmp_app.command("encode")
 @handle_errors
 def encode(
     file: Path = typer.Argument(..., help="A .mot/.sto (OpenSim) or .csv recording holding "

@@ -1,4 +1,4 @@
-"""HIL optimisation commands: ``exohil benchmark hil`` and ``exohil personalize``."""
+"""``exohil hil run|benchmark``: human-in-the-loop optimisation."""
 
 from __future__ import annotations
 
@@ -7,14 +7,28 @@ from pathlib import Path
 
 import typer
 
-from exohil.cli import app, benchmark_app
-from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress
+from exohil.cli import hil_app
+from exohil.cli._common import (
+    SET_HELP,
+    config_options_help,
+    emit_json,
+    handle_errors,
+    load_study_config,
+    moved_options,
+    progress_bar,
+    say,
+    show_progress,
+)
 from exohil.errors import ParameterError
 
 
-@benchmark_app.command("hil")
+_MOVED = {"--evaluator": "--config simulator (or --set evaluator=NAME)",
+          "--authors-starts": "--set authors_starts=N"}
+
+
+@hil_app.command("benchmark", cls=moved_options(_MOVED))
 @handle_errors
-def benchmark_hil(
+def hil_benchmark(
     quick: bool = typer.Option(False, "--quick", help="4 simulated minutes per run instead "
                                "of 14."),
     backend: str = typer.Option("local", "--backend", help="local | ray"),
@@ -26,22 +40,25 @@ def benchmark_hil(
     methods: str = typer.Option(None, "--methods", help="Comma-separated subset (default: "
                                 "exohil, authors_bayes_opt, cmaes, random and the variants)."),
     out: Path = typer.Option(None, "--out", help="Directory for the raw runs and figure."),
-    evaluator: str = typer.Option("surrogate", "--evaluator", help="surrogate | simulator "
-                                  "(closed loop; default methods exohil, cmaes, random)."),
-    authors_starts: int = typer.Option(10, "--authors-starts", help="L-BFGS-B starts of "
-                                       "authors_bayes_opt's acquisition (bayes_opt default "
-                                       "10; fewer is recorded in method_settings)."),
-    anomaly_model: Path = typer.Option(None, "--anomaly-model", help="With --evaluator "
-                                       "simulator: VAE file for the score (default: the "
-                                       "stand-in score)."),
+    anomaly_model: Path = typer.Option(None, "--anomaly-model", help="With the simulator "
+                                       "evaluator (--config simulator): VAE file for the "
+                                       "score (default: the stand-in score)."),
+    config: list[str] | None = typer.Option(None, "--config", help=config_options_help(
+        "hil")),
+    assignments: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE",
+                                                 help=SET_HELP),
     json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),
 ):
     """Compare this optimiser with the authors' protocol, CMA-ES and random search."""
     from exohil.studies.hil.benchmark import (
         EXTRA_METHODS,
         METHODS,
+        HILBenchConfig,
         run_hil_benchmark,
     )
+
+    opts = load_study_config("hil", config, assignments).apply(HILBenchConfig())
+    evaluator, authors_starts = opts.evaluator, opts.authors_starts
 
     if methods is None:
         chosen = (("exohil", "cmaes", "random") if evaluator == "simulator"
@@ -77,9 +94,9 @@ def benchmark_hil(
         emit_json(summary)
 
 
-@app.command("personalize")
+@hil_app.command("run")
 @handle_errors
-def personalize(
+def hil_run(
     cohort: Path = typer.Option(None, "--cohort", help="Cohort file (HDF5); default: the "
                                 "surrogate held-out wearers."),
     wearer: int = typer.Option(0, "--wearer", help="Wearer index."),

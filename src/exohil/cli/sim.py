@@ -1,4 +1,4 @@
-"""``exohil simulate``: one simulated session recorded to MCAP (thin layer over exohil.sim)."""
+"""``exohil sim run``: one simulated session recorded to MCAP."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from exohil.cli import app
+from exohil.cli import sim_app
 from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress
 from exohil.errors import ParameterError
 
@@ -22,9 +22,9 @@ def _wearer_arg(text: str):
         return text
 
 
-@app.command("simulate")
+@sim_app.command("run")
 @handle_errors
-def simulate_cmd(
+def sim_run(
     cohort: Path = typer.Option(..., "--cohort", help="Dataset file (exohil cohort generate "
                                                        "or data import)."),
     wearer: str = typer.Option("0", "--wearer", help="Wearer index (0 = first) or id."),
@@ -43,14 +43,14 @@ def simulate_cmd(
     out: Path | None = typer.Option(None, "--out", help="MCAP file to write."),
     seed: int = typer.Option(0, "--seed", help="Seed (wearer variability, conflict, noise)."),
     actuated: str = typer.Option("knees", "--actuated",
-                                 help="knees (default, the issue's setup) or all (the "
+                                 help="knees (default: the knee actuators) or all (the "
                                       "paper's robot: hips and knees)."),
     noise: bool = typer.Option(True, "--noise/--no-noise", help="Sensor noise and latency."),
     transparent: str | None = typer.Option(
         None, "--transparent",
         help="Transparent law (--mode transparent and the impedance modes' fault fallback): "
-             "kalman (the default: constant-jerk Kalman acceleration) or difference (the "
-             "earlier filtered differences)."),
+             "kalman (the default: constant-jerk Kalman acceleration) or difference "
+             "(filtered differences)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     """Simulate a wearer in the exoskeleton and record every signal to MCAP."""
@@ -107,7 +107,7 @@ def simulate_cmd(
         "out": str(out) if out is not None else None,
         "write_s": write_s,
     }
-    # issue 5's closed-loop numbers (exohil.control modes), on the actuated joints
+    # the closed-loop metrics of the impedance modes, on the actuated joints
     for key in ("impedance_residual_ratio", "dob_error_ratio", "w_min", "nan_commands",
                 "tau_ext_rms_nm", "control_joints", "saturated_ticks", "faults"):
         if key in m:

@@ -1,4 +1,4 @@
-"""``exohil benchmark translator`` and ``exohil train translator``.
+"""``exohil translator train|benchmark``: the task translator.
 
 Thin layer over :mod:`exohil.studies.translator.benchmark` and :mod:`exohil.learning.translator`.
 """
@@ -11,8 +11,19 @@ from pathlib import Path
 
 import typer
 
-from exohil.cli import benchmark_app, train_app
-from exohil.cli._common import emit_json, handle_errors, progress_bar, say, show_progress, to_json
+from exohil.cli import translator_app
+from exohil.cli._common import (
+    SET_HELP,
+    config_options_help,
+    emit_json,
+    handle_errors,
+    load_study_config,
+    moved_options,
+    progress_bar,
+    say,
+    show_progress,
+    to_json,
+)
 from exohil.errors import ParameterError
 
 _LIST_HELP = ("Kernel counts take several values after one flag, as in the paper's tables: "
@@ -22,7 +33,7 @@ _LIST_HELP = ("Kernel counts take several values after one flag, as in the paper
 
 def _kernel_lists(extra: list[str], quick: bool) -> tuple[list[int], list[int]]:
     """Parse ``--kernels J...`` and ``--discrete-kernels J_d...`` from the extra arguments."""
-    p = argparse.ArgumentParser(prog="exohil benchmark translator", add_help=False,
+    p = argparse.ArgumentParser(prog="exohil translator benchmark", add_help=False,
                                 exit_on_error=False)
     p.add_argument("--kernels", nargs="+", type=int, default=None)
     p.add_argument("--discrete-kernels", nargs="+", type=int, default=None)
@@ -40,14 +51,19 @@ def _kernel_lists(extra: list[str], quick: bool) -> tuple[list[int], list[int]]:
     return sorted(set(kernels)), sorted(set(discrete))
 
 
-@benchmark_app.command("translator", context_settings={"allow_extra_args": True,
-                                                       "ignore_unknown_options": True},
-                       help="Leave-one-wearer-out RMSE (deg) of the task translator (NN) "
-                            "against ridge, KNN, GPR, XGBoost, gradient boosting, SVR and the "
-                            "mean (normative) predictor, per task and kernel count (paper "
-                            "Tables II, III, Fig. 10). " + _LIST_HELP)
+_MOVED = {"--null": "--config null", "--iid": "--config iid",
+          "--models": "--set models=ridge,nn,...", "--joints": "--set joints=hip_l,knee_l"}
+
+
+@translator_app.command("benchmark", cls=moved_options(_MOVED),
+                        context_settings={"allow_extra_args": True,
+                                          "ignore_unknown_options": True},
+                        help="Leave-one-wearer-out RMSE (deg) of the task translator (NN) "
+                             "against ridge, KNN, GPR, XGBoost, gradient boosting, SVR and the "
+                             "mean (normative) predictor, per task and kernel count (paper "
+                             "Tables II, III, Fig. 10).\n\n" + _LIST_HELP)
 @handle_errors
-def benchmark_translator(
+def translator_benchmark(
     ctx: typer.Context,
     subjects: int = typer.Option(10, "--subjects", "-n",
                                  help="Wearers of the virtual cohort to generate."),
@@ -55,11 +71,6 @@ def benchmark_translator(
     data: Path = typer.Option(None, "--data", help="Dataset file to use instead of a "
                                                    "generated cohort (cohort generate, "
                                                    "data import)."),
-    null: bool = typer.Option(False, "--null", help="Generate the null cohort (each wearer's "
-                                                    "tasks drawn independently): no model "
-                                                    "should beat the mean."),
-    iid: bool = typer.Option(False, "--iid", help="Generate i.i.d. wearers (no moment "
-                                                  "matching of the cohort's draws)."),
     quick: bool = typer.Option(False, "--quick", help="J = 20 and J_d = 15 only, smaller "
                                                       "grids (under a minute)."),
     backend: str = typer.Option("local", "--backend", help="local (processes) or ray."),
@@ -67,11 +78,12 @@ def benchmark_translator(
                                                         "--backend ray)."),
     jobs: int = typer.Option(None, "--jobs", "-j", help="Worker processes (local backend; "
                                                        "default: all CPUs)."),
-    models: str = typer.Option(None, "--models", help="Comma-separated subset of ridge,knn,"
-                                                      "gpr,xgboost,gboost,svm,nn,mean."),
-    joints: str = typer.Option("hip_l,knee_l", "--joints", help="Encoded joints."),
     out: Path = typer.Option(None, "--out", help="Directory for the JSON results, tables and "
                                                  "the Fig. 10-like figure."),
+    config: list[str] | None = typer.Option(None, "--config", help=config_options_help(
+        "translator")),
+    assignments: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE",
+                                                 help=SET_HELP),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ):
     from exohil.runtime.parallel import check_backend
@@ -79,12 +91,9 @@ def benchmark_translator(
 
     check_backend(backend)
     kernels, discrete = _kernel_lists(list(ctx.args), quick)
-    model_list = tb.MODELS if not models else tuple(m.strip() for m in models.split(",")
-                                                    if m.strip())
-    unknown = [m for m in model_list if m not in tb.MODELS]
-    if unknown or not model_list:
-        raise ParameterError(f"unknown model(s) {', '.join(unknown) or '(none given)'}; use "
-                             f"{','.join(tb.MODELS)}")
+    opts = load_study_config("translator", config, assignments).apply(
+        tb.TranslatorBenchConfig())
+    null, iid, model_list = opts.null, opts.iid, opts.models
     t0 = time.perf_counter()
     if data is not None:
         from exohil.data import Dataset
@@ -101,7 +110,7 @@ def benchmark_translator(
     total = tb.count_jobs(len(ds.wearer_ids), kernels, discrete, model_list)
     with progress_bar("LOWO folds x models", total, enabled=show_progress(json_out)) as adv:
         bench = tb.benchmark_dataset(ds, kernels=kernels, discrete_kernels=discrete,
-                                     joints=tuple(j.strip() for j in joints.split(",")),
+                                     joints=opts.joints,
                                      models=model_list, seed=seed, quick=quick,
                                      backend=backend, n_jobs=jobs, address=address,
                                      progress=adv)
@@ -130,9 +139,9 @@ def benchmark_translator(
         emit_json(result)
 
 
-@train_app.command("translator")
+@translator_app.command("train")
 @handle_errors
-def train_translator(
+def translator_train(
     cohort: Path = typer.Option(..., "--cohort", help="Dataset file (cohort generate or data "
                                                       "import)."),
     out: Path = typer.Option(..., "--out", help="Model file to write (.pt)."),

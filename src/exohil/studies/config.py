@@ -189,21 +189,36 @@ def read_config(study: StudyConfig, source: str | Path) -> ConfigTable:
 
 
 def parse_assignment(study: StudyConfig, text: str) -> ConfigTable:
-    """``KEY=VALUE`` (``--set``): VALUE is a TOML value; a bare word is a string. A dotted
-    KEY sets a key of a table (``extra.vae.seed=1``)."""
+    """``KEY=VALUE`` (``--set``): VALUE is a TOML value; a bare word is a string; for an
+    array key, comma-separated values are its items (``models=ridge,nn``). A dotted KEY sets
+    a key of a table (``extra.vae.seed=1``)."""
     key, sep, value = text.partition("=")
     key, value = key.strip(), value.strip()
     if not sep or not _KEY.fullmatch(key):
         raise ConfigError(f"--set expects KEY=VALUE, got {text!r}",
                           fix="e.g. --set mode=transparent or --set n_test=12")
-    try:
-        v = tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        v = value
+    v = _bare_value(value)
     parts = key.split(".")
+    hint = study.hints().get(parts[0])
+    if len(parts) == 1 and _is_tuple(hint) and not isinstance(v, list):
+        v = ([_bare_value(x.strip()) for x in value.split(",") if x.strip()]
+             if isinstance(v, str) else [v])
     for p in reversed(parts[1:]):
         v = {p: v}
     return _checked(study, {parts[0]: v}, {parts[0]: f"--set {text}"})
+
+
+def _bare_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _is_tuple(hint) -> bool:
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return any(_is_tuple(a) for a in typing.get_args(hint))
+    return typing.get_origin(hint) is tuple
 
 
 def load_config(study: StudyConfig, sources: Iterable[str | Path] = (),

@@ -266,7 +266,7 @@ def run_hil_benchmark(*, quick: bool = False, backend: str = "local", n_jobs: in
                              f"{evaluator!r}")
     if anomaly_model is not None:
         raise ParameterError("an anomaly model is only used by the simulator evaluator. "
-                             "Fix: add --evaluator simulator")
+                             "Fix: evaluator = \"simulator\" (--config simulator)")
     from exohil.runtime.parallel import map_tasks
     from exohil.studies.hil.surrogate import SurrogateParams, make_wearers
 
