@@ -32,7 +32,7 @@ def cohort_file(tmp_path_factory):
 
 def test_train_anomaly_cli_writes_a_loadable_model(cohort_file, tmp_path):
     out = tmp_path / "vae.npz"
-    base = ["train", "anomaly", "--cohort", str(cohort_file), "--out", str(out), "--seconds",
+    base = ["anomaly", "train", "--cohort", str(cohort_file), "--out", str(out), "--seconds",
             "6", "--epochs", "2", "--source", "synthetic", "--json"]
     r = CliRunner().invoke(app, base)
     assert r.exit_code == 0, r.output
@@ -68,15 +68,15 @@ def test_train_anomaly_cli_writes_a_loadable_model(cohort_file, tmp_path):
 
 
 def test_train_anomaly_cli_bad_input_is_an_error(cohort_file, tmp_path):
-    r = CliRunner().invoke(app, ["train", "anomaly", "--cohort", str(cohort_file), "--out",
+    r = CliRunner().invoke(app, ["anomaly", "train", "--cohort", str(cohort_file), "--out",
                                  str(tmp_path / "m.npz"), "--inputs", "emg", "--source",
                                  "synthetic"])
     assert r.exit_code == 2 and "inputs" in r.output
-    r = CliRunner().invoke(app, ["train", "anomaly", "--cohort", str(cohort_file), "--out",
+    r = CliRunner().invoke(app, ["anomaly", "train", "--cohort", str(cohort_file), "--out",
                                  str(tmp_path / "m.npz"), "--ablation", "sensors", "--source",
                                  "synthetic"])
     assert r.exit_code == 2 and "ablation" in r.output
-    r = CliRunner().invoke(app, ["train", "anomaly", "--cohort", str(tmp_path / "none.h5"),
+    r = CliRunner().invoke(app, ["anomaly", "train", "--cohort", str(tmp_path / "none.h5"),
                                  "--out", str(tmp_path / "m.npz")])
     assert r.exit_code == 2
 
@@ -84,7 +84,7 @@ def test_train_anomaly_cli_bad_input_is_an_error(cohort_file, tmp_path):
 @pytest.mark.slow
 def test_benchmark_cli_json_layout(monkeypatch, tmp_path):
     monkeypatch.setattr(anomaly_bench, "QUICK", TINY)
-    r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--source", "synthetic",
+    r = CliRunner().invoke(app, ["anomaly", "benchmark", "--quick", "--source", "synthetic",
                                  "--out", str(tmp_path), "--json"])
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout.strip().splitlines()[-1])
@@ -150,7 +150,7 @@ def test_score_pool_s_options(cohort_file, tmp_path):
     the benchmark's SCORE_POOL_S; a duration that is not a whole number of 20 ms blocks is
     refused before anything is simulated."""
     out = tmp_path / "vae.npz"
-    args = ["train", "anomaly", "--cohort", str(cohort_file), "--out", str(out), "--seconds",
+    args = ["anomaly", "train", "--cohort", str(cohort_file), "--out", str(out), "--seconds",
             "6", "--epochs", "2", "--inputs", "torque", "--source", "synthetic", "--json"]
     for opt, want in ((["--score-pool-s", "0.04"], 0.04), (["--score-pool-s", "0"], None),
                       ([], anomaly_bench.SCORE_POOL_S)):
@@ -158,8 +158,8 @@ def test_score_pool_s_options(cohort_file, tmp_path):
         assert r.exit_code == 0, r.output
         assert load_detector(out).score_pool_s == want
         assert json.loads(r.stdout.strip().splitlines()[-1])["score_pool_s"] == want
-    r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--source", "synthetic",
-                                 "--score-pool-s", "0.015"])
+    r = CliRunner().invoke(app, ["anomaly", "benchmark", "--quick", "--source", "synthetic",
+                                 "--set", "score_pool_s=0.015"])
     assert r.exit_code == 2 and "score_pool_s" in r.output
 
 

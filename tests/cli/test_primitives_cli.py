@@ -1,4 +1,4 @@
-"""``exohil encode``: JSON contract, rhythmic and discrete, errors (CSV written in the test)."""
+"""``exohil dmp encode``: JSON contract, rhythmic and discrete, errors (CSV written here)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def test_encode_rhythmic_json(tmp_path):
     t, cols = _gait_cycle_deg()
     path = tmp_path / "cycle.csv"
     _write_csv(path, t, cols)
-    res, out = _run(["encode", str(path), "--json"])
+    res, out = _run(["dmp", "encode", str(path), "--json"])
     assert res.exit_code == 0, res.output
     data = json.loads(out.strip().splitlines()[-1])
     assert data["kind"] == "rhythmic" and data["kernels"] == 20
@@ -57,7 +57,7 @@ def test_encode_columns_and_kernels(tmp_path):
     t, cols = _gait_cycle_deg()
     path = tmp_path / "cycle.csv"
     _write_csv(path, t, cols)
-    res, out = _run(["encode", str(path), "--columns", "knee_l", "--kernels", "12", "--json"])
+    res, out = _run(["dmp", "encode", str(path), "--columns", "knee_l", "--kernels", "12", "--json"])
     assert res.exit_code == 0, res.output
     data = json.loads(out.strip().splitlines()[-1])
     assert list(data["columns"]) == ["knee_l"] and data["kernels"] == 12
@@ -71,7 +71,7 @@ def test_encode_discrete(tmp_path):
     cols = {"hip_l": 90 - 85 * mj, "knee_l": 95 - 90 * mj}
     path = tmp_path / "sts.csv"
     _write_csv(path, t, cols)
-    res, out = _run(["encode", str(path), "--discrete", "--json"])
+    res, out = _run(["dmp", "encode", str(path), "--discrete", "--json"])
     assert res.exit_code == 0, res.output
     data = json.loads(out.strip().splitlines()[-1])
     assert data["kind"] == "discrete" and data["kernels"] == 15
@@ -89,7 +89,7 @@ def test_encode_human_output_goes_to_stderr(tmp_path):
     t, cols = _gait_cycle_deg()
     path = tmp_path / "cycle.csv"
     _write_csv(path, t, cols)
-    res = CliRunner().invoke(app, ["encode", str(path)])
+    res = CliRunner().invoke(app, ["dmp", "encode", str(path)])
     assert res.exit_code == 0
     assert res.stdout == ""
     assert "RMSE" in res.stderr
@@ -99,15 +99,15 @@ def test_encode_errors(tmp_path):
     t, cols = _gait_cycle_deg()
     path = tmp_path / "cycle.csv"
     _write_csv(path, t, cols)
-    res, _ = _run(["encode", str(path), "--columns", "ankle_l", "--json"])
+    res, _ = _run(["dmp", "encode", str(path), "--columns", "ankle_l", "--json"])
     assert res.exit_code == 2 and "ankle_l" in res.stderr
-    res, _ = _run(["encode", str(path), "--kernels", "1", "--json"])
+    res, _ = _run(["dmp", "encode", str(path), "--kernels", "1", "--json"])
     assert res.exit_code == 2 and ">= 2" in res.stderr
-    res, _ = _run(["encode", str(tmp_path / "missing.csv"), "--json"])
+    res, _ = _run(["dmp", "encode", str(tmp_path / "missing.csv"), "--json"])
     assert res.exit_code == 2
     # a "cycle" whose ends are 20 deg apart is refused with the gap in the message
     t2 = np.linspace(0, 1, 101)
     _write_csv(tmp_path / "open.csv", t2,
                {"knee_l": 10 + 20 * t2, "hip_l": 10 + 5 * np.sin(2 * np.pi * t2)})
-    res, _ = _run(["encode", str(tmp_path / "open.csv"), "--json"])
+    res, _ = _run(["dmp", "encode", str(tmp_path / "open.csv"), "--json"])
     assert res.exit_code == 2 and "20.00 deg" in res.stderr

@@ -156,35 +156,56 @@ def test_cli_control_sweep_actuator(cohort, tmp_path):
     assert testbed.exit_code != 0 and "--plant sim" in testbed.output
 
 
-def test_diagnose_actuator_flags(capsys, monkeypatch):
+def test_diagnose_actuator_keys(monkeypatch):
+    """The diagnosis's actuator keys (DiagnoseConfig -> diagnose_setup) and that the command
+    hands the same actuator, gains and sensors to the residual diagnosis and the hold."""
+    from typer.testing import CliRunner
+
+    from exohil.cli import app
     from exohil.studies.control import diagnose
+    from exohil.studies.control.diagnose import DiagnoseConfig, diagnose_setup
+
+    sea, p, sensors = diagnose_setup(DiagnoseConfig(actuator="gear50"))
+    assert sea == actuator_class("gear50") and sensors is None
+    assert p == ControllerParams.for_actuator(actuator_class("gear50"))
+    sea, p, _ = diagnose_setup(DiagnoseConfig(actuator="gear50", gains="preset"))
+    assert p == ControllerParams.simulator(motor_damping=0.1)
+    sea, p, _ = diagnose_setup(DiagnoseConfig(B_kgm2=0.02))     # B alone: the preset
+    assert p == ControllerParams.simulator(motor_damping=0.1) and sea.B == 0.02
     seen = {}
+    metrics = {"impedance_residual_ratio": 0.2, "dob_error_ratio": 0.05, "w_min": 0.9,
+               "saturated_ticks": 0, "faults": []}
 
     def fake(dataset=None, wearer=0, **kw):
         seen.update(kw, dataset=dataset, wearer=wearer)
-        return {"metrics": {}}
+        return {"metrics": metrics}
     monkeypatch.setattr(diagnose, "residual_diagnosis", fake)
-    assert diagnose.main(["--actuator", "gear50", "--json"]) == 0
+    monkeypatch.setattr(diagnose, "format_diagnosis", lambda d: "table")
+    r = CliRunner().invoke(app, ["control", "diagnose", "--set", "actuator=gear50", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout) == {"metrics": metrics}           # one JSON object
+    assert "table" in r.stderr
     assert seen["sea"] == actuator_class("gear50")
     assert seen["dataset"] is None and seen["wearer"] == 0     # the default cohort, wearer 0
     assert seen["params"] == ControllerParams.for_actuator(actuator_class("gear50"))
-    assert diagnose.main(["--actuator", "gear50", "--gains", "preset", "--json"]) == 0
-    assert seen["params"] == ControllerParams.simulator(motor_damping=0.1)
-    assert diagnose.main(["--B", "0.02", "--json"]) == 0     # --B alone: the preset (as before)
-    assert seen["params"] == ControllerParams.simulator(motor_damping=0.1)
-    assert seen["sea"].B == 0.02
     import exohil.studies.control.simulated as ss  # --hold-w runs the same actuator
     held = {}
 
-    def fake_hold(dataset, w, **kw):
-        held.update(kw, w=w)
-        return {}
+    def fake_hold(dataset, w, wearer=0, **kw):
+        held.update(kw, w=w, wearer=wearer)
+        return {"w_hold_target": w, "w_mean_hold": w, "hold_s": [8.0, 10.5],
+                "z_rms_normal": 0.1, "z_rms_hold": 0.2, "z_rms_after": 0.1,
+                "saturated_ticks": 0, "faults": []}
     monkeypatch.setattr(ss, "sim_hold_at_weight", fake_hold)
     monkeypatch.setattr(ss, "default_cohort", lambda: None)
-    assert diagnose.main(["--actuator", "gear70", "--hold-w", "0.6"]) == 0
+    r = CliRunner().invoke(app, ["control", "diagnose", "--set", "actuator=gear70",
+                                 "--hold-w", "0.6", "--json"])
+    assert r.exit_code == 0, r.output
     assert held["sea"] == actuator_class("gear70") and held["w"] == 0.6
     assert held["params"] == ControllerParams.for_actuator(actuator_class("gear70"))
-    assert held["sensor_params"] is None
-    assert diagnose.main(["--hold-w", "0.6", "--encoder-lines", "8192"]) == 0
+    assert held["sensor_params"] is None and "seconds" not in held    # its own 16 s
+    r = CliRunner().invoke(app, ["control", "diagnose", "--hold-w", "0.6", "--config",
+                                 "encoder-8192", "--seconds", "9", "--json"])
+    assert r.exit_code == 0, r.output
     assert held["sensor_params"].encoder_lines == 8192
-    assert held["params"].estimators.encoder_lines == 8192
+    assert held["params"].estimators.encoder_lines == 8192 and held["seconds"] == 9.0

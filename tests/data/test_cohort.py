@@ -215,7 +215,7 @@ def test_habitual_knee_flexion_is_carried_into_every_task():
 
 # --- CLI ------------------------------------------------------------------------------------
 
-def test_cli_generate_stats_figure(tmp_path):
+def test_cli_generate_stats_plot(tmp_path):
     from exohil.cli import app
 
     runner = CliRunner()
@@ -229,7 +229,7 @@ def test_cli_generate_stats_figure(tmp_path):
     st = json.loads(r.stdout.strip().splitlines()[-1])
     assert 0.0 <= st["match_fraction"] <= 1.0 and "walking" in st["tasks"]
     png = tmp_path / "f.png"
-    r = runner.invoke(app, ["figure", "cohort", str(out), "--out", str(png)])
+    r = runner.invoke(app, ["cohort", "plot", str(out), "--out", str(png)])
     assert r.exit_code == 0, r.output
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = runner.invoke(app, ["cohort", "generate", "--subjects", "0", "--out",
@@ -238,7 +238,7 @@ def test_cli_generate_stats_figure(tmp_path):
     r = runner.invoke(app, ["cohort", "generate", "--subjects", "2", "--tasks",
                             "walking,running", "--out", str(tmp_path / "y.h5")])
     assert r.exit_code == 2 and "running" in r.output and not (tmp_path / "y.h5").exists()
-    r = runner.invoke(app, ["figure", "cohort", str(out), "--out", str(tmp_path / "f.xyz")])
+    r = runner.invoke(app, ["cohort", "plot", str(out), "--out", str(tmp_path / "f.xyz")])
     assert r.exit_code == 2 and "format" in r.output
 
 

@@ -243,7 +243,7 @@ def test_cli_simulate_json_and_errors(cohort_file, tmp_path):
     from exohil.cli import app
     runner = CliRunner()
     out = tmp_path / "cli.mcap"
-    res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--wearer", "0",
+    res = runner.invoke(app, ["sim", "run", "--cohort", str(cohort_file), "--wearer", "0",
                               "--task", "walking", "--mode", "transparent", "--conflict",
                               "stop", "--severity", "low", "--seconds", "6", "--out",
                               str(out), "--json", "--seed", "2"])
@@ -254,24 +254,24 @@ def test_cli_simulate_json_and_errors(cohort_file, tmp_path):
     assert d["conflicts"][0]["kind"] == "stop" and d["conflicts"][0]["severity"] == "low"
     assert d["effort"]["knee_extensor_rms_nm"] > 0
     assert out.is_file()
-    res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--conflict", "sneeze",
+    res = runner.invoke(app, ["sim", "run", "--cohort", str(cohort_file), "--conflict", "sneeze",
                               "--seconds", "1", "--json"])
     assert res.exit_code == 2
     assert "unknown conflict kind" in res.output
-    res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--task", "running",
+    res = runner.invoke(app, ["sim", "run", "--cohort", str(cohort_file), "--task", "running",
                               "--seconds", "1"])
     assert res.exit_code == 2
     # --transparent names the law; the two laws give different transparent sessions
     tau = {}
     for law in ("kalman", "difference"):
-        res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--seconds", "3",
+        res = runner.invoke(app, ["sim", "run", "--cohort", str(cohort_file), "--seconds", "3",
                                   "--transparent", law, "--json"])
         assert res.exit_code == 0, res.output
         tau[law] = json.loads(res.stdout.strip().splitlines()[-1])["tau_int_rms_nm"]
-    res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--seconds", "3",
+    res = runner.invoke(app, ["sim", "run", "--cohort", str(cohort_file), "--seconds", "3",
                               "--json"])
     assert json.loads(res.stdout.strip().splitlines()[-1])["tau_int_rms_nm"] == tau["kalman"]
     assert tau["kalman"] != tau["difference"]
-    res = runner.invoke(app, ["simulate", "--cohort", str(cohort_file), "--seconds", "1",
+    res = runner.invoke(app, ["sim", "run", "--cohort", str(cohort_file), "--seconds", "1",
                               "--transparent", "moon"])
     assert res.exit_code == 2 and "transparent law must be one of" in res.output

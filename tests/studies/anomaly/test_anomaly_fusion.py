@@ -120,10 +120,10 @@ def test_multiscale_and_fusion_variants_are_reported():
     assert plain["variants"]["log_z"] == val["variants"]["log_z"]
 
 
-def test_held_out_option_is_refused_with_validate():
-    r = CliRunner().invoke(app, ["benchmark", "anomaly", "--validate", "--held-out", "12",
-                                 "--json"])
-    assert r.exit_code == 2 and "held-out" in r.output
+def test_held_out_wearers_are_refused_with_validate():
+    r = CliRunner().invoke(app, ["anomaly", "benchmark", "--config", "validate", "--config",
+                                 "held-out-12", "--json"])
+    assert r.exit_code == 2 and "n_test" in r.output and "preset held-out-12" in r.output
 
 
 def test_modality_split_of_the_both_model_picks_the_torque_and_encoder_channels():
@@ -217,10 +217,10 @@ def test_supervised_ceiling_learns_a_feature_and_never_sees_the_scored_labels():
     assert abs(supervised_ceiling_cnn(noise, cal, groups, epochs=10) - 0.5) < 0.07
 
 
-def test_supervised_ceiling_option_needs_validate():
-    r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--source", "synthetic",
-                                 "--supervised-ceiling"])
-    assert r.exit_code == 2 and "--validate" in r.output
+def test_supervised_ceiling_needs_validate():
+    r = CliRunner().invoke(app, ["anomaly", "benchmark", "--quick", "--source", "synthetic",
+                                 "--set", "supervised_ceiling=true"])
+    assert r.exit_code == 2 and "validate = true" in r.output
 
 
 def test_feature_z_scores_invariants():

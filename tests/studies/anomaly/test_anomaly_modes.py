@@ -195,7 +195,7 @@ def test_stand_in_has_no_observer():
 
 
 def test_benchmark_cli_refuses_bad_mode():
-    r = CliRunner().invoke(app, ["benchmark", "anomaly", "--quick", "--mode", "assist",
+    r = CliRunner().invoke(app, ["anomaly", "benchmark", "--quick", "--set", "mode=assist",
                                  "--json"])
     assert r.exit_code == 2 and "mode" in r.output
 

@@ -10,7 +10,7 @@ import torch
 from exohil.control import ConstantReference, ControllerParams, build_controller
 from exohil.errors import ParameterError
 from exohil.interfaces import SensorFrame
-from exohil.studies.control.diagnose import band_rms, format_diagnosis, main, residual_diagnosis
+from exohil.studies.control.diagnose import band_rms, format_diagnosis, residual_diagnosis
 
 torch.set_num_threads(1)
 
@@ -60,13 +60,25 @@ def test_band_rms_parseval():
     assert np.sqrt(np.sum(band_rms(noise) ** 2)) == pytest.approx(1.5, rel=0.03)
 
 
-def test_module_entry_point_json(capsys, monkeypatch, cohort):
+def _diagnose(*args):
+    """``exohil control diagnose ARGS``: (exit code, the JSON object or None, output)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from exohil.cli import app
+    r = CliRunner().invoke(app, ["control", "diagnose", *args])
+    lines = r.stdout.strip().splitlines()
+    return r.exit_code, json.loads(lines[-1]) if r.exit_code == 0 and lines else None, r.output
+
+
+def test_cli_json_is_one_object(monkeypatch, cohort):
     import exohil.studies.control.simulated as ss
     monkeypatch.setattr(ss, "default_cohort", lambda: cohort)
-    assert main(["--seconds", "4", "--heel-strike-delay", "0", "--json"]) == 0
-    import json
-    d = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    code, d, out = _diagnose("--seconds", "4", "--heel-strike-delay", "0", "--json")
+    assert code == 0, out
     assert set(d) >= {"metrics", "terms", "band_edges_hz", "unsaturated_view"}
+    assert d["identity_error_nm"] < 1e-9
 
 
 # ------------------------------------------------------------ eq. uf, high-passed form
@@ -257,24 +269,25 @@ def test_velocity_floor_matches_the_diagnosis_alignment():
         velocity_floor(ds, 0, (0,), taps=20, seconds=4.5)
 
 
-def test_encoder_lines_variant(capsys, monkeypatch, cohort):
-    """``--encoder-lines 2048`` is the simulator's default sensor chain bit for bit; a 4x
-    finer encoder (the controller told its resolution) lowers the law's velocity error;
-    the option excludes the other sensor variants."""
-    import json
-
+def test_encoder_lines_variant(monkeypatch, cohort):
+    """``encoder_lines = 2048`` is the simulator's default sensor chain bit for bit; a 4x
+    finer encoder (the controller told its resolution; the ``encoder-8192`` preset) lowers
+    the law's velocity error; the key excludes the other sensor variants."""
     import exohil.studies.control.simulated as ss
     monkeypatch.setattr(ss, "default_cohort", lambda: cohort)
 
     def run(*extra):
-        assert main(["--seconds", "4", "--json", *extra]) == 0
-        return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        code, d, out = _diagnose("--seconds", "4", "--json", *extra)
+        assert code == 0, out
+        return d
 
-    base, same, fine = run(), run("--encoder-lines", "2048"), run("--encoder-lines", "8192")
+    base, same = run(), run("--set", "encoder_lines=2048")
+    fine = run("--config", "encoder-8192")
     assert same["metrics"] == base["metrics"]
     assert same["velocity_error_rms_rad_s"] == base["velocity_error_rms_rad_s"]
     assert fine["velocity_error_rms_rad_s"] < 0.7 * base["velocity_error_rms_rad_s"]
-    for bad in (["--encoder-lines", "0"], ["--encoder-lines", "4096", "--ideal-sensors"],
-                ["--encoder-lines", "4096", "--motor-encoder-on-shaft"]):
-        with pytest.raises(SystemExit):
-            main(["--seconds", "4", *bad])
+    for bad in (["--set", "encoder_lines=0"],
+                ["--set", "encoder_lines=4096", "--config", "ideal-sensors"],
+                ["--set", "encoder_lines=4096", "--set", "motor_encoder_on_shaft=true"]):
+        code, _, out = _diagnose("--seconds", "4", *bad)
+        assert code == 2 and "encoder_lines" in out

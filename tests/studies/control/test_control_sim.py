@@ -201,7 +201,7 @@ def test_cli_simulate_normative_json_and_figure(cohort, tmp_path):
     path = tmp_path / "c.h5"
     cohort.save(path)
     runner = CliRunner()
-    res = runner.invoke(app, ["simulate", "--cohort", str(path), "--mode", "normative",
+    res = runner.invoke(app, ["sim", "run", "--cohort", str(path), "--mode", "normative",
                               "--seconds", "3", "--json"])
     assert res.exit_code == 0, res.output
     d = json.loads(res.stdout.strip().splitlines()[-1])
@@ -210,7 +210,7 @@ def test_cli_simulate_normative_json_and_figure(cohort, tmp_path):
         assert key in d
     assert d["nan_commands"] == 0
     png = tmp_path / "f.png"
-    res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--cohort", str(path),
+    res = runner.invoke(app, ["control", "holding", "--out", str(png), "--cohort", str(path),
                               "--seconds", "9", "--json"])
     assert res.exit_code == 0, res.output
     d = json.loads(res.stdout.strip().splitlines()[-1])
@@ -223,12 +223,12 @@ def test_cli_simulate_normative_json_and_figure(cohort, tmp_path):
     assert set(seg) == {"normal", "hold", "hold_w_low", "after"}
     assert seg["hold"]["z_rms"] == pytest.approx(d["z_rms_hold"], rel=1e-12)
     assert 0 < seg["hold"]["residual_rms_nm"] <= 2.0 * 15.0 * seg["hold"]["z_rms"] + 1e-9
-    res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--plant", "moon"])
+    res = runner.invoke(app, ["control", "holding", "--out", str(png), "--plant", "moon"])
     assert res.exit_code == 2
-    res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--cohort", str(path),
+    res = runner.invoke(app, ["control", "holding", "--out", str(png), "--cohort", str(path),
                               "--severity", "extreme"])
     assert res.exit_code != 0 and "--severity must be" in res.output
-    res = runner.invoke(app, ["figure", "impedance", "--out", str(png), "--cohort", str(path),
+    res = runner.invoke(app, ["control", "holding", "--out", str(png), "--cohort", str(path),
                               "--wearer-calibration", "15"])
     assert res.exit_code == 2 and "--anomaly-model" in res.output
 

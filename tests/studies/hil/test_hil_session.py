@@ -67,7 +67,7 @@ def test_session_protocol_seven_strides_per_update(tmp_path):
     assert res["best_cost"] == min(costs)
 
 
-_SCRIPT = ("import sys; from exohil.cli import main; sys.argv = ['exohil', 'personalize', "
+_SCRIPT = ("import sys; from exohil.cli import main; sys.argv = ['exohil', 'hil', 'run', "
            "'--minutes', '30', '--out', sys.argv[1]]; main()")
 
 
@@ -150,7 +150,7 @@ def test_cli_halve_after(tmp_path):
     runner = CliRunner()
     halvings = {}
     for n in (0, 1):
-        res = runner.invoke(app, ["personalize", "--minutes", "2", "--halve-after", str(n),
+        res = runner.invoke(app, ["hil", "run", "--minutes", "2", "--halve-after", str(n),
                                   "--out", str(tmp_path / f"h{n}"), "--json"])
         assert res.exit_code == 0, res.output
         out = json.loads(res.stdout.strip().splitlines()[-1])
@@ -158,6 +158,6 @@ def test_cli_halve_after(tmp_path):
         state = json.loads((tmp_path / f"h{n}" / "opt_state.json").read_text())["state"]
         assert state["config"]["halve_after"] == n
     assert halvings[0] == 0 and halvings[1] >= 1
-    res = runner.invoke(app, ["personalize", "--halve-after", "-1", "--out",
+    res = runner.invoke(app, ["hil", "run", "--halve-after", "-1", "--out",
                               str(tmp_path / "bad")])
     assert res.exit_code != 0 and "--halve-after must be >= 0" in res.output

@@ -224,7 +224,7 @@ def test_cli_personalize_simulator(tmp_path):
     from typer.testing import CliRunner
 
     from exohil.cli import app
-    res = CliRunner().invoke(app, ["personalize", "--evaluator", "simulator", "--wearer", "3",
+    res = CliRunner().invoke(app, ["hil", "run", "--evaluator", "simulator", "--wearer", "3",
                                    "--minutes", "0.3", "--out", str(tmp_path / "run"),
                                    "--json"])
     assert res.exit_code == 0, res.output

@@ -195,8 +195,8 @@ def test_cli_benchmark_and_train(tmp_path, small_cohort):
     data = tmp_path / "c.h5"
     small_cohort.save(data)
     runner = CliRunner()
-    res = runner.invoke(app, ["benchmark", "translator", "--data", str(data), "--quick",
-                              "--models", "nn,mean", "-j", "1", "--kernels", "20",
+    res = runner.invoke(app, ["translator", "benchmark", "--data", str(data), "--quick",
+                              "--set", "models=nn,mean", "-j", "1", "--kernels", "20",
                               "--discrete-kernels", "15", "--out", str(tmp_path / "o"),
                               "--json"])
     assert res.exit_code == 0, res.output
@@ -207,7 +207,7 @@ def test_cli_benchmark_and_train(tmp_path, small_cohort):
     assert out["benchmark"] == "translator" and out["cases"]
     assert (tmp_path / "o" / "translator_fig10.png").stat().st_size > 1000
     model = tmp_path / "m.pt"
-    res = runner.invoke(app, ["train", "translator", "--cohort", str(data), "--out",
+    res = runner.invoke(app, ["translator", "train", "--cohort", str(data), "--out",
                               str(model), "--json"])
     assert res.exit_code == 0, res.output
     loaded = load_translators(model, n_kernels=20)
@@ -223,13 +223,13 @@ def test_cli_benchmark_and_train(tmp_path, small_cohort):
         assert spread < 40.0, (task, spread)
     with pytest.raises(ModelMismatchError):
         translate_walking(loaded, np.zeros(30))
-    res = runner.invoke(app, ["benchmark", "translator", "--data", str(data), "--kernels",
+    res = runner.invoke(app, ["translator", "benchmark", "--data", str(data), "--kernels",
                               "x"])
     assert res.exit_code == 2
 
 
 def test_kernel_lists_take_several_values():
-    from exohil.cli._translator import _kernel_lists
+    from exohil.cli.translator import _kernel_lists
     from exohil.errors import ParameterError
 
     assert _kernel_lists(["--kernels", "25", "15", "20", "--discrete-kernels", "10", "15"],
