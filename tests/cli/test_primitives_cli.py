@@ -57,7 +57,8 @@ def test_encode_columns_and_kernels(tmp_path):
     t, cols = _gait_cycle_deg()
     path = tmp_path / "cycle.csv"
     _write_csv(path, t, cols)
-    res, out = _run(["dmp", "encode", str(path), "--columns", "knee_l", "--kernels", "12", "--json"])
+    res, out = _run(["dmp", "encode", str(path), "--columns", "knee_l", "--kernels", "12",
+                     "--json"])
     assert res.exit_code == 0, res.output
     data = json.loads(out.strip().splitlines()[-1])
     assert list(data["columns"]) == ["knee_l"] and data["kernels"] == 12

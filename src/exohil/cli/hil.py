@@ -21,7 +21,6 @@ from exohil.cli._common import (
 )
 from exohil.errors import ParameterError
 
-
 _MOVED = {"--evaluator": "--config simulator (or --set evaluator=NAME)",
           "--authors-starts": "--set authors_starts=N"}
 

@@ -43,8 +43,8 @@ class AuthorsBayesOpt(AskTellBase):
     maximisation; package defaults 10 000 and 10). bayes_opt's L-BFGS-B uses finite-difference
     gradients of the scikit-learn GP, so one proposal costs many times one of
     :class:`~exohil.learning.bayesopt.HILBayesOpt` (``python benchmarks/bench_bayesopt.py
-    --dim 30 --obs 31``); ``exohil hil benchmark --authors-starts`` sets ``acq_starts`` and
-    writes it to the benchmark JSON.
+    --dim 30 --obs 31``); ``exohil hil benchmark --set authors_starts=N`` sets ``acq_starts``
+    and writes it to the benchmark JSON.
     """
 
     name = "authors_bayes_opt"

@@ -179,7 +179,7 @@ class BenchConfig:
     #: exactly the modalities its name says) or "channels" (the channel subsets of the
     #: paper's layout)
     ablation: str = "modalities"
-    #: --validate only: also fit *supervised* classifiers (labels of the other folds, an
+    #: validation only: also fit *supervised* classifiers (labels of the other folds, an
     #: oracle) on the same windows: gradient boosting on summary features and a small CNN
     #: (``supervised_ceiling`` in the JSON)
     supervised_ceiling: bool = False
