@@ -180,7 +180,7 @@ def control_fallback(cohort: Path | None = typer.Option(None, "--cohort",
                                                          "simulator preset's)."),
                      transparent: str | None = typer.Option(None, "--transparent",
                                                             help=_TRANSPARENT_HELP),
-                     seed: int = typer.Option(0),
+                     seed: int = typer.Option(0, help="Seed."),
                      json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """Fault fallback on the simulator: normative walking, one NaN knee reading, then the
     latched transparent mode; cuff torque against motors off and the transparent baseline."""
@@ -214,7 +214,7 @@ def control_wearers(cohort: Path | None = typer.Option(None, "--cohort",
                     seconds: float = typer.Option(30.0, help="Seconds per run."),
                     transparent: str | None = typer.Option(None, "--transparent",
                                                            help=_TRANSPARENT_HELP),
-                    seed: int = typer.Option(0),
+                    seed: int = typer.Option(0, help="Seed."),
                     json: bool = typer.Option(False, "--json", help="One JSON object.")):
     """The closed-loop ratios (normative residual, observer error, transparency) per wearer of
     a cohort, with median / min / max and how many wearers meet each target."""
@@ -253,7 +253,7 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
                                                        "(default 8 testbed, 30 sim)."),
                   cohort: Path | None = typer.Option(None, "--cohort",
                                                      help="Dataset file (sim)."),
-                  seed: int = typer.Option(0),
+                  seed: int = typer.Option(0, help="Seed."),
                   hs_delay: float = typer.Option(0.03, "--heel-strike-delay",
                                                  help="Heel-strike detection delay the "
                                                       "reference compensates (s; sim)."),
@@ -344,9 +344,11 @@ def control_sweep(betas: str = typer.Option("25,50,100", help="DOB beta values."
 @handle_errors
 def control_boundary_layer(stiffness: float = typer.Option(635.0, "--K",
                                                            help="Spring stiffness N*m/rad."),
-                           inertias: str = typer.Option("0.02,0.05,0.1,0.2,0.5", "--B"),
+                           inertias: str = typer.Option("0.02,0.05,0.1,0.2,0.5", "--B",
+                                                        help="Rotor inertias B (kg*m^2)."),
                            zeta: float = typer.Option(0.7, help="Damping ratio for K_v."),
-                           json: bool = typer.Option(False, "--json")):
+                           json: bool = typer.Option(False, "--json",
+                                                     help="One JSON object.")):
     """Boundary-layer eigenvalues (eq. boundary_Layer) for the paper's K_v and the chosen one."""
     from exohil.studies.control.testbed_study import boundary_layer_table
 

@@ -103,7 +103,8 @@ def hil_run(
                             "0, 0.25, 0.5, 0.75, 1."),
     minutes: float = typer.Option(14.0, "--minutes", help="Simulated minutes of walking."),
     out: Path = typer.Option(..., "--out", help="Output directory (state, log, figure)."),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", help="Seed of the evaluator's noise, the start "
+                             "profile and the optimiser."),
     translator: Path = typer.Option(None, "--translator", help="Translator file: translate "
                                     "the optimised walking weights to its tasks at the end."),
     evaluator: str = typer.Option("surrogate", "--evaluator", help="surrogate | simulator "
