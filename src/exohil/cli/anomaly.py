@@ -106,8 +106,8 @@ def anomaly_benchmark(
                                     "training (default 0)."),
     source: str | None = typer.Option(None, "--source", help="auto | sim | synthetic "
                                       "(stand-in); default auto."),
-    config: list[str] | None = typer.Option(None, "--config", help=config_options_help(
-        "anomaly")),
+    config: list[str] | None = typer.Option(
+        None, "--config", metavar="PRESET|FILE", help=config_options_help("anomaly")),
     assignments: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE",
                                                  help=SET_HELP),
     json_: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),

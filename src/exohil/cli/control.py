@@ -402,8 +402,8 @@ def control_diagnose(
     hold_w: float | None = typer.Option(
         None, "--hold-w", help="Instead: a holding conflict with w forced to this value "
         "while held (oracle score): z before / during / after."),
-    config: list[str] | None = typer.Option(None, "--config", help=config_options_help(
-        "diagnose")),
+    config: list[str] | None = typer.Option(
+        None, "--config", metavar="PRESET|FILE", help=config_options_help("diagnose")),
     assignments: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE",
                                                  help=SET_HELP),
     json: bool = typer.Option(False, "--json", help="One JSON object."),

@@ -42,8 +42,8 @@ def hil_benchmark(
     anomaly_model: Path = typer.Option(None, "--anomaly-model", help="With the simulator "
                                        "evaluator (--config simulator): VAE file for the "
                                        "score (default: the stand-in score)."),
-    config: list[str] | None = typer.Option(None, "--config", help=config_options_help(
-        "hil")),
+    config: list[str] | None = typer.Option(
+        None, "--config", metavar="PRESET|FILE", help=config_options_help("hil")),
     assignments: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE",
                                                  help=SET_HELP),
     json_out: bool = typer.Option(False, "--json", help="One JSON object on stdout."),

@@ -80,8 +80,8 @@ def translator_benchmark(
                                                        "default: all CPUs)."),
     out: Path = typer.Option(None, "--out", help="Directory for the JSON results, tables and "
                                                  "the Fig. 10-like figure."),
-    config: list[str] | None = typer.Option(None, "--config", help=config_options_help(
-        "translator")),
+    config: list[str] | None = typer.Option(
+        None, "--config", metavar="PRESET|FILE", help=config_options_help("translator")),
     assignments: list[str] | None = typer.Option(None, "--set", metavar="KEY=VALUE",
                                                  help=SET_HELP),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),

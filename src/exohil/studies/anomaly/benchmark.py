@@ -1451,7 +1451,7 @@ _CONFIG_HELP = {
     "extra": "Keyword arguments of the VAEs, as a table: [extra.vae] seed = 1 trains the "
              "VAEs with their own seed (default: seed).",
     "validate": "Run the k-fold validation over the training wearers instead of the "
-                "held-out benchmark (how the settings were chosen).",
+                "held-out benchmark (to choose settings without the held-out wearers).",
     "folds": "Folds of the validation.",
 }
 
