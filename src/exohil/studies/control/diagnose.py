@@ -355,8 +355,10 @@ class DiagnoseConfig:
     def __post_init__(self):
         if self.gains not in (None, "preset", "actuator"):
             raise ParameterError(f"gains must be preset or actuator, got {self.gains!r}")
-        if self.velocity_estimator not in (None, "kinematic", "sea_model"):
-            raise ParameterError("velocity_estimator must be kinematic or sea_model, got "
+        from exohil.control import VelocityEstimator
+        names = tuple(m.value for m in VelocityEstimator)
+        if self.velocity_estimator not in (None, *names):
+            raise ParameterError(f"velocity_estimator must be one of {', '.join(names)}, got "
                                  f"{self.velocity_estimator!r}")
         if self.encoder_lines is not None:
             if self.ideal_sensors or self.motor_encoder_on_shaft:
@@ -420,19 +422,19 @@ CONFIG = StudyConfig("diagnose", "exohil control diagnose", (DiagnoseConfig,), {
     "gains": "preset: the simulator preset's K_z and deflection filter (K_v follows B); "
              "actuator: re-derived by ControllerParams.for_actuator. Default: actuator with "
              "an actuator class, else preset.",
-    "uf_highpass_rad_s": "ControllerParams.uf_highpass_rad_s.",
-    "latency_s": "ControllerParams.latency_s (default: the simulator preset's).",
+    "uf_highpass_rad_s": "SEALoopParams.uf_highpass_rad_s.",
+    "latency_s": "EstimatorParams.latency_s (default: the simulator preset's).",
     "ideal_sensors": "2^20-line encoders, no noise, no latency (the controller told so).",
     "envelope": "false: actuator speed limit 30 rad/s and torque limit 100 N*m (the "
                 "torque-speed envelope never binds).",
-    "scale_K_z_with_w": "ControllerParams.scale_K_z_with_w (default: the preset's).",
-    "scale_k_g_with_w": "ControllerParams.scale_k_g_with_w (default: the preset's).",
-    "velocity_estimator": "ControllerParams.velocity_estimator: kinematic | sea_model "
+    "scale_K_z_with_w": "ImpedanceParams.scale_K_z_with_w (default: the preset's).",
+    "scale_k_g_with_w": "ImpedanceParams.scale_k_g_with_w (default: the preset's).",
+    "velocity_estimator": "EstimatorParams.velocity_estimator: kinematic | sea_model "
                           "(default: the preset's).",
-    "sea_joint_inertia_kgm2": "ControllerParams.sea_joint_inertia_kgm2 (sea_model).",
-    "sea_d_psd": "ControllerParams.sea_d_psd (sea_model).",
-    "sea_envelope": "ControllerParams.sea_envelope (sea_model).",
-    "sea_deflection_rate": "ControllerParams.sea_deflection_rate: eq. uf's deflection rate "
+    "sea_joint_inertia_kgm2": "EstimatorParams.sea_joint_inertia_kgm2 (sea_model).",
+    "sea_d_psd": "EstimatorParams.sea_d_psd (sea_model).",
+    "sea_envelope": "EstimatorParams.sea_envelope (sea_model).",
+    "sea_deflection_rate": "EstimatorParams.sea_deflection_rate: eq. uf's deflection rate "
                            "from the SEA model (sea_model).",
     "encoder_lines": "Both encoders with this many lines (quadrature; the simulator has "
                      "2048), noise 0.3 counts and 1 ms latency, the controller told the "
