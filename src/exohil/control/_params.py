@@ -770,8 +770,8 @@ class ControllerParams:
         - ``K_z(t) = K_z w / w_nominal`` and ``k_g`` likewise (``scale_K_z_with_w``,
           ``scale_k_g_with_w``: through a holding conflict with ``w`` held at 0.6 the knees'
           ``z`` is 0.38 rad/s RMS with it against 0.72 without, 165 against 1563 saturated
-          ticks, ``exohil control diagnose --hold-w 0.6 [--no-scale-kz]``; at the nominal
-          weight it changes nothing).
+          ticks, ``exohil control diagnose --hold-w 0.6 [--set scale_K_z_with_w=false]``;
+          at the nominal weight it changes nothing).
         """
         base = cls(impedance=ImpedanceParams(K_z=18.0, scale_K_z_with_w=True,
                                              scale_k_g_with_w=True, qdd_r_rate_term=False),
