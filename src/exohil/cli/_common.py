@@ -5,7 +5,9 @@ Conventions of every command that measures something:
 - ``--json`` prints exactly one JSON object on stdout; human text goes to stderr;
 - long work shows a rich progress bar on stderr unless ``--json`` is given or stderr is not
   a TTY;
-- an :class:`exohil.errors.ExohilError` becomes a one-line message on stderr and exit code 2.
+- an :class:`exohil.errors.ExohilError` becomes a one-line message on stderr and exit code 2;
+- a benchmark's research switches are study-config keys: ``--config PRESET|FILE`` and
+  ``--set KEY=VALUE`` (:func:`load_study_config`, :mod:`exohil.studies.config`).
 """
 
 from __future__ import annotations
