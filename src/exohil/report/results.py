@@ -1,0 +1,1094 @@
+"""The results pages: ``docs/results/<study>.md`` and ``index.md`` from the studies' JSON.
+
+A study's data file ``docs/results/data/<study>.json`` is an envelope around the ``--json``
+output of the commands that measure it::
+
+    {"format": "exohil-results", "format_version": 1, "study": "control",
+     "entries": [{"name": "normative_run",
+                  "setup": ["exohil cohort generate --subjects 10 --seed 0 --out c.h5"],
+                  "command": "exohil sim run --cohort c.h5 ... --json",
+                  "date": "2026-12-21", "wall_s": 12.0,
+                  "machine": {"platform": ..., "python": ..., "numpy": ..., "cpu_count": 2},
+                  "result": {...the command's JSON...}}]}
+
+``setup`` (optional) are the commands that make the files ``command`` reads, run first in
+the same scratch directory. ``tools/refresh_results.py`` runs the commands and writes the
+envelopes; :func:`write_result_pages` renders the pages from them. Every number on a page is
+formatted from an envelope (no number is typed here except the targets of the issues and the
+paper's values, which are named as such), the output depends on the data alone (no clock, no
+environment), so rendering the committed data reproduces the committed pages byte for byte.
+
+Each entry ``name`` has a renderer (``_RENDERERS``); an entry without one is shown as a
+table of its scalar fields, so nothing measured is dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from exohil.errors import FormatError
+
+__all__ = ["STUDIES", "Check", "Section", "fmt_ci", "fmt_num", "fmt_pct", "fmt_signed",
+           "fmt_x", "load_results", "md_table", "render_index", "render_study",
+           "write_result_pages"]
+
+FORMAT = "exohil-results"
+FORMAT_VERSION = 1
+
+#: the studies in page order, with their page titles
+STUDIES: dict[str, str] = {
+    "cohort": "Virtual cohort",
+    "primitives": "Movement primitives",
+    "dynamics": "Dynamics",
+    "simulator": "Simulator",
+    "control": "Control",
+    "anomaly": "Conflict detection",
+    "translator": "Task translator",
+    "hil": "Human-in-the-loop optimisation",
+    "demo": "Demo",
+}
+
+_STUDY_INTRO: dict[str, str] = {
+    "cohort": "The virtual cohort (wearers generated around the group-level reference data of "
+              "Bovi et al. 2011 and the squat / sit-to-stand templates) against its "
+              "reference.",
+    "primitives": "Rhythmic and discrete DMPs and the adaptive oscillator.",
+    "dynamics": "The rigid-body models of legs and exoskeleton links.",
+    "simulator": "The SEA exoskeleton with the virtual wearer: speed and what a transparent "
+                 "session measures.",
+    "control": "The variable impedance controller with the disturbance observer and the "
+               "singular-perturbation SEA law (paper section VII), on the simulator: the "
+               "acceptance numbers of issue 5.",
+    "anomaly": "The VAE conflict detector (paper section V, Figs. 7-9) on held-out wearers of "
+               "the virtual cohort, recorded in the simulator with labelled conflicts.",
+    "translator": "Walking DMP weights to stair ascent, stair descent, squat and sit-to-stand "
+                  "(paper Tables II-III), leave-one-wearer-out on the virtual cohort.",
+    "hil": "Human-in-the-loop Bayesian optimisation of the DMP weights (paper section VI) "
+           "against the authors' protocol, CMA-ES and random search.",
+    "demo": "`exohil demo`: the whole framework end to end on the virtual cohort.",
+}
+
+_NOT_PEOPLE = ("All wearers are a virtual cohort generated around group-level reference data: "
+               "these numbers show how the methods behave on that model, not how they "
+               "generalise to people.")
+
+
+# --------------------------------------------------------------------------- formatting
+
+def _is_num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _finite(x) -> bool:
+    return _is_num(x) and math.isfinite(x)
+
+
+def fmt_num(x, sig: int = 3) -> str:
+    """``x`` to ``sig`` significant digits, fixed-point where readable.
+
+    Integers print as they are; ``None``, NaN and non-numbers print as ``n/a``; infinity as
+    ``inf``; magnitudes below 1e-3 or of ``10**(sig + 3)`` and more in ``e`` notation.
+
+    >>> fmt_num(0.6132489), fmt_num(11.298), fmt_num(1234.7), fmt_num(2.04e-4)
+    ('0.613', '11.3', '1235', '2.04e-04')
+    """
+    if isinstance(x, bool) or x is None:
+        return "n/a"
+    if isinstance(x, int):
+        return str(x)
+    if not isinstance(x, float):
+        return "n/a"
+    if math.isnan(x):
+        return "n/a"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    if x == 0:
+        return "0"
+    mag = math.floor(math.log10(abs(x)))
+    if mag < -3 or mag >= sig + 3:
+        return f"{x:.{sig - 1}e}"
+    decimals = max(0, sig - 1 - mag)
+    text = f"{x:.{decimals}f}"
+    # rounding may add a digit (9.996 -> 10.00): drop the surplus decimal
+    if decimals and len(text.replace("-", "").replace(".", "").lstrip("0")) > sig:
+        text = f"{x:.{decimals - 1}f}"
+    return text
+
+
+def fmt_fixed(x, decimals: int) -> str:
+    """``x`` with a fixed number of decimals (``n/a`` for missing or NaN)."""
+    if not _finite(x):
+        return fmt_num(x)
+    return f"{x:.{decimals}f}"
+
+
+def fmt_pct(ratio, decimals: int = 1) -> str:
+    """A ratio as a percentage: ``fmt_pct(0.6132) == '61.3 %'``."""
+    if not _finite(ratio):
+        return fmt_num(ratio)
+    return f"{100.0 * ratio:.{decimals}f} %"
+
+
+def fmt_x(ratio, decimals: int = 2) -> str:
+    """A ratio as a factor: ``fmt_x(7.351) == '7.35x'``."""
+    if not _finite(ratio):
+        return fmt_num(ratio)
+    return f"{ratio:.{decimals}f}x"
+
+
+def fmt_signed(x, decimals: int = 3) -> str:
+    """With an explicit sign: ``fmt_signed(0.0012) == '+0.001'``."""
+    if not _finite(x):
+        return fmt_num(x)
+    return f"{x:+.{decimals}f}"
+
+
+def fmt_ci(interval, decimals: int = 3, signed: bool = False) -> str:
+    """A (low, high) interval: ``fmt_ci([0.833, 0.961]) == '[0.833, 0.961]'``; ``n/a`` when
+    either end is missing."""
+    if not isinstance(interval, (list, tuple)) or len(interval) != 2 \
+            or not all(_finite(v) for v in interval):
+        return "n/a"
+    f = fmt_signed if signed else fmt_fixed
+    return f"[{f(interval[0], decimals)}, {f(interval[1], decimals)}]"
+
+
+def fmt_s(seconds) -> str:
+    """A duration in seconds, as measured: ``'146 s'``, ``'12.3 s'``."""
+    if not _finite(seconds):
+        return fmt_num(seconds)
+    return f"{fmt_num(float(seconds), 3)} s"
+
+
+def _cell(x) -> str:
+    text = x if isinstance(x, str) else fmt_num(x)
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def md_table(header: Sequence[str], rows: Iterable[Sequence]) -> list[str]:
+    """A Markdown table (a list of lines); cells that are not strings go through
+    :func:`fmt_num`, ``|`` in a cell is escaped."""
+    out = ["| " + " | ".join(_cell(h) for h in header) + " |",
+           "|" + "---|" * len(header)]
+    for r in rows:
+        out.append("| " + " | ".join(_cell(c) for c in r) + " |")
+    return out
+
+
+def _get(d, *keys, default=None):
+    for k in keys:
+        if not isinstance(d, Mapping) or k not in d:
+            return default
+        d = d[k]
+    return d
+
+
+# --------------------------------------------------------------------------- page model
+
+@dataclass(frozen=True)
+class Check:
+    """One number against its target: ``met`` True / False, or None (no target)."""
+
+    what: str
+    measured: str
+    target: str
+    met: bool | None = None
+    #: shown in the index (False: on the study's page only)
+    headline: bool = True
+
+
+@dataclass
+class Section:
+    """What an entry renderer returns: a title, what the number means, the checks against
+    the targets, tables and plain statements of what is not met."""
+
+    title: str
+    intro: list[str] = field(default_factory=list)
+    checks: list[Check] = field(default_factory=list)
+    body: list[str] = field(default_factory=list)
+    not_met: list[str] = field(default_factory=list)
+    #: False: the renderer states what is not met itself (``not_met``), the failed checks
+    #: are not listed again
+    auto_not_met: bool = True
+
+
+_RENDERERS: dict[tuple[str, str], Callable[..., Section]] = {}
+_WITH_ENTRY: set[tuple[str, str]] = set()
+
+
+def _renderer(study: str, name: str, *, with_entry: bool = False):
+    """Register ``fn(result) -> Section`` (``fn(result, entry)`` with ``with_entry``)."""
+    def deco(fn):
+        _RENDERERS[(study, name)] = fn
+        if with_entry:
+            _WITH_ENTRY.add((study, name))
+        return fn
+    return deco
+
+
+def _status(met: bool | None) -> str:
+    return {True: "met", False: "**not met**", None: "-"}[met]
+
+
+def _checks_table(checks: Sequence[Check]) -> list[str]:
+    return md_table(["what", "measured", "target", ""],
+                    [[c.what, c.measured, c.target, _status(c.met)] for c in checks])
+
+
+def _machine_text(m: Mapping | None) -> str:
+    if not isinstance(m, Mapping) or not m:
+        return "machine not recorded"
+    parts = []
+    if m.get("platform"):
+        parts.append(str(m["platform"]))
+    if m.get("cpu_count") is not None:
+        parts.append(f"{m['cpu_count']} CPUs")
+    if m.get("python"):
+        parts.append(f"Python {m['python']}")
+    if m.get("numpy"):
+        parts.append(f"numpy {m['numpy']}")
+    if m.get("torch"):
+        parts.append(f"torch {m['torch']}")
+    lb, la = m.get("loadavg_1min_before"), m.get("loadavg_1min_after")
+    if _finite(lb) or _finite(la):
+        parts.append(f"load average {fmt_fixed(lb, 2)} before, {fmt_fixed(la, 2)} after")
+    elif _finite(m.get("load_avg_1min")):
+        parts.append(f"load average {fmt_fixed(m['load_avg_1min'], 2)}")
+    return ", ".join(parts)
+
+
+def _reproduce(entry: Mapping) -> list[str]:
+    cmds = [str(c) for c in entry.get("setup") or []] + [str(entry.get("command", ""))]
+    lines = ["```bash", *cmds, "```"]
+    when = [f"Measured {entry['date']}" if entry.get("date") else "Date not recorded"]
+    if _finite(entry.get("wall_s")):
+        when.append(f"{fmt_s(entry['wall_s'])} wall")
+    lines.append(f"{', '.join(when)}; {_machine_text(entry.get('machine'))}.")
+    return lines
+
+
+# --------------------------------------------------------------------------- loading
+
+def load_results(path) -> dict:
+    """Read and check one study's data file (the envelope above); raises
+    :class:`~exohil.errors.FormatError` naming the file and the fix."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise FormatError(f"not JSON ({e.msg})", path=path, line=e.lineno,
+                          fix="regenerate it with tools/refresh_results.py") from None
+    if not isinstance(data, dict) or "study" not in data or \
+            not isinstance(data.get("entries"), list):
+        raise FormatError("not a results envelope (needs 'study' and a list 'entries')",
+                          path=path, fix="regenerate it with tools/refresh_results.py")
+    if data.get("format", FORMAT) != FORMAT or \
+            data.get("format_version", FORMAT_VERSION) > FORMAT_VERSION:
+        raise FormatError(f"format {data.get('format')!r} version "
+                          f"{data.get('format_version')!r}; this exohil reads {FORMAT!r} "
+                          f"up to version {FORMAT_VERSION}", path=path,
+                          fix="update exohil or regenerate the file")
+    names = []
+    for i, e in enumerate(data["entries"]):
+        if not isinstance(e, dict) or not isinstance(e.get("name"), str) \
+                or "result" not in e or not isinstance(e.get("command"), str):
+            raise FormatError(f"entry {i} needs 'name', 'command' and 'result'", path=path,
+                              fix="regenerate it with tools/refresh_results.py")
+        names.append(e["name"])
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise FormatError(f"entries {dup} appear more than once", path=path,
+                          fix="keep one entry per name")
+    return data
+
+
+# --------------------------------------------------------------------------- rendering
+
+def _generic(entry: Mapping) -> Section:
+    """Fallback: every scalar field of the result, by its path."""
+    rows = []
+
+    def walk(o, prefix):
+        if len(rows) >= 80:
+            return
+        if isinstance(o, Mapping):
+            for k in sorted(o, key=str):
+                walk(o[k], f"{prefix}.{k}" if prefix else str(k))
+        elif isinstance(o, (str, bool)) or _is_num(o) or o is None:
+            rows.append([prefix, o if _is_num(o) else json.dumps(o)])
+
+    walk(entry.get("result"), "")
+    return Section(title=entry["name"], body=md_table(["field", "value"], rows))
+
+
+def _render_entry(study: str, entry: Mapping) -> Section:
+    fn = _RENDERERS.get((study, entry["name"]))
+    if fn is None or not isinstance(entry.get("result"), Mapping):
+        return _generic(entry)
+    if (study, entry["name"]) in _WITH_ENTRY:
+        return fn(entry["result"], entry)
+    return fn(entry["result"])
+
+
+def _section_lines(sec: Section, entry: Mapping) -> list[str]:
+    out = [f"## {sec.title}", ""]
+    for p in sec.intro:
+        out += [p, ""]
+    if sec.checks:
+        out += _checks_table(sec.checks) + [""]
+    not_met = [f"{c.what}: {c.measured} against {c.target}." for c in sec.checks
+               if c.met is False and sec.auto_not_met] + list(sec.not_met)
+    if not_met:
+        out += ["**Not met:**", ""] + [f"- {t}" for t in not_met] + [""]
+    if sec.body:
+        out += list(sec.body) + [""]
+    out += ["Command (in a scratch directory):", ""] + _reproduce(entry) + [""]
+    return out
+
+
+def render_study(data: Mapping) -> tuple[str, list[tuple[Section, Mapping]]]:
+    """One study's page (Markdown text) and its sections with their entries (for the
+    index)."""
+    study = str(data["study"])
+    title = STUDIES.get(study, study)
+    lines = [f"# Results: {title}", "",
+             f"{_STUDY_INTRO.get(study, '')} Generated by `exohil report results` from "
+             f"`docs/results/data/{study}.json`; regenerate the data with "
+             f"`python tools/refresh_results.py --only {study}`. "
+             "Decisions behind the methods: [decision records](../decisions/index.md).", ""]
+    if study not in ("dynamics",):
+        lines += [_NOT_PEOPLE, ""]
+    sections = []
+    order = _ENTRY_ORDER.get(study, ())
+    entries = sorted(data["entries"], key=lambda e: (
+        order.index(e["name"]) if e["name"] in order else len(order), e["name"]))
+    for e in entries:
+        sec = _render_entry(study, e)
+        sections.append((sec, e))
+        lines += _section_lines(sec, e)
+    if not entries:
+        lines += ["No measurements in the data file.", ""]
+    return "\n".join(lines).rstrip("\n") + "\n", sections
+
+
+def _stub(study: str) -> str:
+    title = STUDIES.get(study, study)
+    return (f"# Results: {title}\n\n{_STUDY_INTRO.get(study, '')} No data file "
+            f"`docs/results/data/{study}.json` yet: `python tools/refresh_results.py --only "
+            f"{study}` measures it.\n")
+
+
+def render_index(studies: Sequence[tuple[str, list[tuple[Section, Mapping]]]]) -> str:
+    """The index page: every check of every study, with what is not met listed plainly."""
+    lines = ["# Results", "",
+             "Current numbers, each from a command in the repository (its page gives the "
+             "command, the machine and the date). Generated by `exohil report results` from "
+             "`docs/results/data/*.json`; `python tools/refresh_results.py` measures them "
+             "again.", "", _NOT_PEOPLE, ""]
+    rows, not_met = [], []
+    for study, sections in studies:
+        link = f"[{STUDIES.get(study, study)}]({study}.md)"
+        for sec, _entry in sections:
+            for c in sec.checks:
+                if c.met is None or not c.headline:
+                    continue
+                rows.append([link, c.what, c.measured, c.target, _status(c.met)])
+                if c.met is False and sec.auto_not_met:
+                    not_met.append(f"{link}: {c.what}: {c.measured} against {c.target}.")
+            not_met += [f"{link}: {t}" for t in sec.not_met]
+    lines += md_table(["study", "what", "measured", "target", ""], rows) + [""]
+    if not_met:
+        lines += ["## Not met", ""] + [f"- {t}" for t in not_met] + [""]
+    lines += ["## Pages", ""] + [f"- [{STUDIES.get(s, s)}]({s}.md)" for s, _ in studies]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def write_result_pages(data_dir, out_dir) -> list[Path]:
+    """Render ``out_dir/<study>.md`` for every study (a short page naming the command for a
+    study without a data file) and ``out_dir/index.md`` from ``data_dir/<study>.json``.
+    Returns the paths written, the index last."""
+    data_dir, out_dir = Path(data_dir), Path(out_dir)
+    known = list(STUDIES)
+    extra = sorted(p.stem for p in data_dir.glob("*.json") if p.stem not in STUDIES)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written, index = [], []
+    for study in known + extra:
+        src = data_dir / f"{study}.json"
+        if src.exists():
+            data = load_results(src)
+            if data["study"] != study:
+                raise FormatError(f"holds study {data['study']!r}", path=src,
+                                  fix=f"name the file {data['study']}.json")
+            text, sections = render_study(data)
+            index.append((study, sections))
+        else:
+            text = _stub(study)
+            index.append((study, []))
+        path = out_dir / f"{study}.md"
+        path.write_text(text, encoding="utf-8", newline="\n")
+        written.append(path)
+    path = out_dir / "index.md"
+    path.write_text(render_index(index), encoding="utf-8", newline="\n")
+    written.append(path)
+    return written
+
+
+# --------------------------------------------------------------------------- shared pieces
+
+def _bench_table(res: Mapping) -> list[str]:
+    """The cases of a benchmark JSON (STYLE.md's layout)."""
+    rows = []
+    for c in res.get("cases") or []:
+        unit = c.get("unit", "")
+        rows.append([c.get("name", ""), c.get("metric", ""),
+                     f"{fmt_num(c.get('value'))} {unit}".strip(),
+                     c.get("baseline", ""), f"{fmt_num(c.get('baseline_value'))} {unit}".strip(),
+                     fmt_x(c.get("speedup"), 1)])
+    return md_table(["case", "metric", "value", "baseline", "baseline value", "speedup"],
+                    rows)
+
+
+def _cases(res: Mapping) -> dict[tuple[str, str], Mapping]:
+    return {(c.get("name"), c.get("metric")): c for c in res.get("cases") or []}
+
+
+def _le(x, lim) -> bool | None:
+    return None if not _finite(x) else bool(x <= lim)
+
+
+def _ge(x, lim) -> bool | None:
+    return None if not _finite(x) else bool(x >= lim)
+
+
+def _faults(v) -> str:
+    return ", ".join(str(f) for f in v) if v else "none"
+
+
+# --------------------------------------------------------------------------- cohort
+
+_ENTRY_ORDER: dict[str, tuple[str, ...]] = {
+    "cohort": ("generate", "stats"),
+    "primitives": ("bench",),
+    "dynamics": ("bench",),
+    "simulator": ("transparent_run", "bench"),
+    "control": ("normative_run", "wearers", "fallback", "holding_standin", "boundary_layer",
+                "bench"),
+    "anomaly": ("benchmark",),
+    "translator": ("benchmark_10",),
+    "hil": ("surrogate_quick", "bench_bayesopt"),
+    "demo": ("full",),
+}
+
+
+@_renderer("cohort", "generate", with_entry=True)
+def _cohort_generate(r: Mapping, entry: Mapping) -> Section:
+    tasks = r.get("tasks") or {}
+    wall = entry.get("wall_s")
+    return Section(
+        checks=[Check("time to generate and write the cohort", fmt_s(wall), "< 30 s",
+                      None if not _finite(wall) else wall < 30.0)],
+        title="Generating the cohort",
+        intro=[f"`{r.get('out')}`: a {r.get('kind')} of {fmt_num(r.get('wearers'))} wearers "
+               f"(seed {fmt_num(r.get('seed'))}), {fmt_num(r.get('trials'))} trials. The same "
+               "seed and arguments give a byte-identical file (`tests/data/test_cohort.py`)."],
+        body=md_table(["task", "trials"], [[t, n] for t, n in sorted(tasks.items())]))
+
+
+@_renderer("cohort", "stats")
+def _cohort_stats(r: Mapping) -> Section:
+    crit = r.get("criterion") or {}
+    mf, mft = r.get("match_fraction"), r.get("match_fraction_templates")
+    rows = []
+    for task, t in (r.get("tasks") or {}).items():
+        for joint, j in (t.get("joints") or {}).items():
+            rows.append([task, joint, fmt_fixed(j.get("match_fraction"), 3),
+                         fmt_fixed(j.get("mean_ok_fraction"), 3),
+                         fmt_fixed(j.get("sd_ok_fraction"), 3),
+                         fmt_fixed(j.get("rmse_mean_deg"), 2),
+                         f"{fmt_fixed(j.get('sd_ratio_median'), 2)} "
+                         f"({fmt_fixed(j.get('sd_ratio_min'), 2)}-"
+                         f"{fmt_fixed(j.get('sd_ratio_max'), 2)})",
+                         t.get("reference", "")])
+    return Section(
+        title="Cohort against the reference",
+        intro=[f"A (task, joint, % cycle) sample matches when {crit.get('mean', '')} and "
+               f"{crit.get('sd', '')}; the cohort SD is the {crit.get('cohort_sd', '')}. "
+               "`match_fraction` pools "
+               f"{', '.join(crit.get('match_fraction_tasks') or [])} (against Bovi's curves), "
+               "`match_fraction_templates` "
+               f"{', '.join(crit.get('match_fraction_templates_tasks') or [])} (against the "
+               f"approximate templates). {fmt_num(r.get('n_wearers'))} wearers."],
+        checks=[Check("match_fraction (Bovi tasks)", fmt_fixed(mf, 3), ">= 0.9", _ge(mf, 0.9)),
+                Check("match_fraction_templates (squat, sit-to-stand)", fmt_fixed(mft, 3),
+                      ">= 0.9", _ge(mft, 0.9))],
+        body=md_table(["task", "joint", "match", "mean ok", "SD ok", "RMSE of the mean (deg)",
+                       "SD ratio median (min-max)", "reference"], rows))
+
+
+# --------------------------------------------------------------------------- benchmarks
+
+def _bench_section(title: str, intro: str, checks=()) -> Callable[[Mapping], Section]:
+    def fn(r: Mapping) -> Section:
+        return Section(title=title, intro=[intro], checks=list(checks(r)) if checks else [],
+                       body=_bench_table(r))
+    return fn
+
+
+_renderer("primitives", "bench")(_bench_section(
+    "Step time and batch rollout",
+    "One tick is an adaptive-oscillator step plus a DMP step (J = 20, M = 5 harmonics), "
+    "against a per-sample pure-Python implementation with an Euler-integrated DMP; the batch "
+    "rollout decodes many weight matrices at once against cached steady responses. The tick "
+    "runs inside the 1 ms control period."))
+
+_renderer("dynamics", "bench")(_bench_section(
+    "Model evaluation time",
+    "Median time per call of the planar model's `M`, `C`, `g` and forward dynamics for 2 "
+    "(knees) and 4 joints, against a textbook numpy implementation and, where installed, "
+    "Pinocchio, in the same run. The analytic and Pinocchio models agree to 1e-8 "
+    "(`tests/dynamics/test_dynamics.py`)."))
+
+_renderer("hil", "bench_bayesopt")(_bench_section(
+    "One proposal",
+    "Wall time of one `HILBayesOpt` proposal (GP fit and LCB acquisition) at the issue's size "
+    "(40 weights, 200 observations), warm (every proposal after the first) and cold (the "
+    "first after a resume), against `bayes_opt` at the authors' settings (10 acquisition "
+    "starts), one BLAS thread each. Target: < 1 s.",
+    lambda r: [Check(f"one proposal, {c.get('name')} ({c.get('metric')})",
+                     f"{fmt_num(c.get('value'))} {c.get('unit', '')}".strip(), "< 1 s",
+                     _le(c.get("value"), 1.0) if c.get("unit") == "s" else None)
+               for c in r.get("cases") or [] if c.get("metric") in ("median", "single")]))
+
+
+_renderer("simulator", "bench")(_bench_section(
+    "Simulator speed against solve_ivp",
+    "Simulated seconds per wall second of the plant alone and of a closed loop through the "
+    "sensor model (2 and 4 joints), against `scipy.integrate.solve_ivp` (RK45) over each "
+    "control period, in the same run."))
+
+
+@_renderer("control", "bench")
+def _control_bench(r: Mapping) -> Section:
+    checks = []
+    for c in r.get("cases") or []:
+        if c.get("metric") == "p99":
+            checks.append(Check(f"step time p99, {c.get('name')}",
+                                f"{fmt_num(c.get('value'))} {c.get('unit', '')}", "<= 50 us",
+                                _le(c.get("value"), 50.0) if c.get("unit") == "us" else None))
+    return Section(
+        title="Control step time",
+        intro=["One tick of the controller with its observer (compiled with numba), on "
+               "recorded walking frames, against a naive numpy implementation of the same law "
+               "in the same run; 2 and 4 joints."],
+        checks=checks, body=_bench_table(r))
+
+
+# --------------------------------------------------------------------------- simulator
+
+@_renderer("simulator", "transparent_run")
+def _sim_transparent(r: Mapping) -> Section:
+    eff = r.get("effort") or {}
+    rtf, cpu = r.get("realtime_factor"), r.get("cpu_realtime_factor")
+    return Section(
+        title="A transparent session",
+        intro=[f"Wearer {r.get('wearer_id')} walking {fmt_num(r.get('seconds'))} s in "
+               f"{r.get('mode')} mode (seed {r.get('seed')}), actuated "
+               f"{', '.join(r.get('actuated') or [])}, logged to MCAP. `realtime_factor` is "
+               "simulated seconds per wall second, `cpu_realtime_factor` per CPU second of "
+               "the process (wall time on a shared machine includes waiting)."],
+        checks=[Check("realtime factor (wall)", fmt_num(rtf), ">= 20", _ge(rtf, 20.0)),
+                Check("realtime factor (CPU)", fmt_num(cpu), ">= 20", _ge(cpu, 20.0))],
+        body=md_table(["quantity", "value"], [
+            ["tau_e RMS at the actuated joints (N*m)", fmt_num(r.get("tau_e_rms_nm"))],
+            ["cuff torque tau_int RMS (N*m)", fmt_num(r.get("tau_int_rms_nm"))],
+            ["knee extensor / flexor effort RMS (N*m)",
+             f"{fmt_num(eff.get('knee_extensor_rms_nm'))} / "
+             f"{fmt_num(eff.get('knee_flexor_rms_nm'))} ({fmt_num(eff.get('n_strides'))} "
+             "strides)"],
+            ["exo power per step (W)", fmt_num(r.get("power_per_step_w"))],
+            ["tracking RMSE (deg)", fmt_num(r.get("tracking_rmse_deg"))],
+            ["MCAP write (s)", fmt_num(r.get("write_s"))]]))
+
+
+# --------------------------------------------------------------------------- control
+
+_RESIDUAL = ("The impedance-model residual is RMS(w C_d (qd - qd_d) + w K_d (q - q_d) - "
+             "tau_hat) / RMS(tau_e) (how far the closed loop is from the impedance model it "
+             "realises); the observer error RMS(tau_hat - tau_e) / RMS(tau_e); tau_e is the "
+             "cuff torque between wearer and exo links, the torque the observer estimates "
+             "(issue 5).")
+
+
+@_renderer("control", "normative_run")
+def _control_normative(r: Mapping) -> Section:
+    res, dob = r.get("impedance_residual_ratio"), r.get("dob_error_ratio")
+    nan = r.get("nan_commands")
+    ticks = r.get("saturated_ticks")
+    n_ticks = int(round(1000 * r["seconds"])) if _finite(r.get("seconds")) else None
+    return Section(
+        title="Observer error and impedance residual",
+        intro=[f"Wearer {r.get('wearer_id')} walking {fmt_num(r.get('seconds'))} s in "
+               f"{r.get('mode')} mode (the controller tracks the cohort's mean cycle; "
+               f"`ControllerParams.simulator()`), actuated "
+               f"{', '.join(r.get('control_joints') or [])}; metrics on those joints, first "
+               "2 s skipped. " + _RESIDUAL],
+        checks=[Check("observer error", fmt_pct(dob), "<= 15 %", _le(dob, 0.15)),
+                Check("impedance-model residual", fmt_pct(res), "<= 20 %", _le(res, 0.20)),
+                Check("non-finite commands", fmt_num(nan), "0",
+                      None if nan is None else nan == 0, headline=False),
+                Check("safety faults", _faults(r.get("faults")), "none",
+                      not r.get("faults"), headline=False)],
+        body=md_table(["quantity", "value"], [
+            ["w minimum (nominal 2)", fmt_fixed(r.get("w_min"), 2)],
+            ["saturated ticks", f"{fmt_num(ticks)} of {fmt_num(n_ticks)}"],
+            ["tau_e (cuff) RMS (N*m)", fmt_num(r.get("tau_ext_rms_nm"))],
+            ["tracking RMSE (deg)", fmt_num(r.get("tracking_rmse_deg"))],
+            ["knee extensor / flexor effort RMS (N*m)",
+             f"{fmt_num(_get(r, 'effort', 'knee_extensor_rms_nm'))} / "
+             f"{fmt_num(_get(r, 'effort', 'knee_flexor_rms_nm'))}"]]))
+
+
+@_renderer("control", "wearers")
+def _control_wearers(r: Mapping) -> Section:
+    rows_in = r.get("rows") or []
+    rows = []
+    for w in rows_in:
+        tr = w.get("transparency") or {}
+        rows.append([w.get("wearer_id"), fmt_pct(w.get("impedance_residual_ratio")),
+                     fmt_pct(w.get("dob_error_ratio")),
+                     fmt_x(w.get("transparent_tau_int_ratio")),
+                     f"{fmt_fixed(_get(tr, 'motors_off', 'tau_int_rms_nm'), 2)} / "
+                     f"{fmt_fixed(_get(tr, 'transparent', 'tau_int_rms_nm'), 2)}",
+                     fmt_x(w.get("transparent_tau_e_ratio")),
+                     w.get("saturated_ticks"), _faults(w.get("faults"))])
+    names = {"impedance_residual_ratio": ("impedance-model residual", fmt_pct, "<= 20 %"),
+             "dob_error_ratio": ("observer error", fmt_pct, "<= 15 %"),
+             "transparent_tau_int_ratio": ("transparency, cuff torque (motors off / "
+                                           "transparent)", fmt_x, ">= 5x"),
+             "transparent_tau_e_ratio": ("transparency, simulator's tau_e", fmt_x, ">= 5x")}
+    checks, summary_rows, not_met = [], [], []
+    for key, s in (r.get("summary") or {}).items():
+        what, f, target = names.get(key, (key, fmt_num, str(s.get("target"))))
+        n_met, n = s.get("n_met"), s.get("n")
+        checks.append(Check(what, f"met by {fmt_num(n_met)} of {fmt_num(n)} wearers "
+                            f"(median {f(s.get('median'))})", f"{target}, every wearer",
+                            None if n is None else n_met == n))
+        summary_rows.append([what, f(s.get("median")), f"{f(s.get('min'))} - {f(s.get('max'))}",
+                             target, f"{fmt_num(n_met)} of {fmt_num(n)}"])
+        lim = str(s.get("target", "")).split()
+        if n_met is None or n is None or n_met == n or len(lim) != 2:
+            continue
+        op, val = lim[0], float(lim[1])
+        bad = [f"{w.get('wearer_id')} ({f(w.get(key))})" for w in rows_in
+               if _finite(w.get(key)) and not (w[key] <= val if op == "<=" else w[key] >= val)]
+        if n_met == 0:
+            not_met.append(f"{what} {target}: met by none of the {fmt_num(n)} wearers "
+                           f"(median {f(s.get('median'))}, range {f(s.get('min'))} - "
+                           f"{f(s.get('max'))}).")
+        else:
+            not_met.append(f"{what} {target}: met by {fmt_num(n_met)} of {fmt_num(n)} "
+                           f"wearers; not by {', '.join(bad)}.")
+    return Section(
+        title="Per wearer",
+        intro=[f"Every wearer of the cohort, {fmt_num(r.get('seconds'))} s of walking each "
+               "(seed " + fmt_num(r.get("seed")) + "): the normative run's residual and "
+               "observer error, and transparency: the RMS of the cuff torque (and of the "
+               "simulator's tau_e, mostly the wearer's own leg) with the motors off divided "
+               "by the same in transparent mode, knees actuated. " + _RESIDUAL],
+        checks=checks, not_met=not_met, auto_not_met=False,
+        body=md_table(["wearer", "residual", "observer error", "cuff off / on",
+                       "cuff RMS off / on (N*m)", "tau_e off / on", "saturated ticks",
+                       "faults"], rows) + [""] + md_table(
+            ["ratio", "median", "range", "target", "wearers meeting it"], summary_rows))
+
+
+@_renderer("control", "fallback")
+def _control_fallback(r: Mapping) -> Section:
+    a, off, tr = r.get("after_fault") or {}, r.get("motors_off") or {}, \
+        r.get("transparent_baseline") or {}
+    ca, co, ct = a.get("cuff_rms_nm"), off.get("cuff_rms_nm"), tr.get("cuff_rms_nm")
+    rows = [["before the fault (normative)", fmt_fixed(r.get("before_fault_cuff_rms_nm"), 2),
+             "", "", "", "", ""]]
+    for label, d in (("after the fault (latched transparent)", a), ("motors off", off),
+                     ("transparent baseline controller", tr)):
+        rows.append([label, fmt_fixed(d.get("cuff_rms_nm"), 2), fmt_fixed(d.get("u_rms_nm"), 2),
+                     fmt_fixed(d.get("du_p99_nm"), 2), fmt_fixed(d.get("du_max_nm"), 2),
+                     fmt_pct(d.get("limit_share"), 2), _faults(d.get("faults"))])
+    worse = None if not (_finite(ca) and _finite(co)) else bool(ca <= co)
+    near = None if not (_finite(ca) and _finite(ct) and ct > 0) else abs(ca / ct - 1.0)
+    return Section(
+        title="Fault fallback",
+        intro=[f"Wearer {fmt_num(r.get('wearer'))} walking {fmt_num(r.get('seconds'))} s in "
+               f"normative mode; at {fmt_fixed(r.get('fault_at_s'), 1)} s one knee reading is "
+               "NaN, the safety layer latches `invalid_frame` and falls back to transparent "
+               f"mode (law `{r.get('transparent_law')}`, "
+               f"{r.get('transparent_accel_estimator')} acceleration, torque-rate corner "
+               f"{fmt_num(r.get('transparent_torque_rate_cutoff_hz'))} Hz). Cuff torque RMS "
+               "from 1 s after the fault, against the same walk with the motors off and "
+               "with the transparent baseline controller. Target: the fallback is "
+               "transparent, never heavier than the motors off."],
+        checks=[Check("cuff torque after the fault vs motors off",
+                      f"{fmt_fixed(ca, 2)} vs {fmt_fixed(co, 2)} N*m "
+                      f"({fmt_x(r.get('ratio_motors_off_to_fallback'))} lighter)",
+                      "<= motors off", worse),
+                Check("fallback vs the transparent baseline",
+                      f"{fmt_fixed(ca, 2)} vs {fmt_fixed(ct, 2)} N*m "
+                      f"({fmt_pct(near)} apart)", "", None),
+                Check("ticks at the torque limit after the fault", fmt_pct(a.get("limit_share"), 2),
+                      "", None)],
+        body=md_table(["run", "cuff RMS (N*m)", "command RMS (N*m)",
+                       "per-tick change p99 (N*m)", "per-tick change max (N*m)",
+                       "at the torque limit", "faults"], rows))
+
+
+@_renderer("control", "holding_standin")
+def _control_holding(r: Mapping) -> Section:
+    seg = r.get("segments") or {}
+    cal = r.get("calibration") or {}
+    hold = r.get("hold_s") or [None, None]
+    zn, zh = r.get("z_rms_normal"), r.get("z_rms_hold")
+    wmin, back = r.get("w_min_hold"), r.get("w_back_s_after_end")
+    labels = {"normal": "normal walking (from 3 s)", "hold": "the hold",
+              "hold_w_low": "the hold, while w <= 1", "after": "after the hold"}
+    rows = [[labels.get(k, k), fmt_fixed(s.get("z_rms"), 3),
+             fmt_fixed(s.get("residual_rms_nm"), 2), fmt_pct(s.get("residual_ratio"), 0),
+             fmt_fixed(s.get("tau_e_rms_nm"), 2), s.get("ticks")] for k, s in seg.items()]
+    score = "a stand-in score (the deviation of the knees' tau_hat from a normal-walking " \
+            "template)" if r.get("stand_in_score") else "a trained detector's score"
+    return Section(
+        title="Holding conflict (Fig. 12 analogue)",
+        intro=[f"Normative walking with a {r.get('severity')} holding conflict from "
+               f"{fmt_fixed(hold[0], 2)} to {fmt_fixed(hold[1], 2)} s; the weight w(s) is "
+               f"driven by {score}, calibrated on conflict-free walking and a labelled hold of "
+               "another seed (the conflict's median score is "
+               f"{fmt_x(cal.get('conflict_median_over_normal_q99'))} the normal 99 % "
+               "quantile). The paper's Fig. 12: w drops while the robot is held and recovers "
+               "after, and z stays near 0. `z` of eq. vectorz is the residual divided by the "
+               "admittance w C_d, so it grows when w falls even at a constant torque "
+               "residual (the table gives both)."],
+        checks=[Check("w in normal walking (nominal 2)", fmt_fixed(r.get("w_mean_normal"), 2),
+                      "", None, headline=False),
+                Check("w drops while held", f"minimum {fmt_fixed(wmin, 2)}, "
+                      f"{fmt_fixed(r.get('w_leaves_s_after_onset'), 2)} s after the onset",
+                      "below 1 (the midpoint)", None if not _finite(wmin) else wmin < 1.0),
+                Check("w recovers", "back above 0.95 x normal "
+                      f"{fmt_fixed(back, 2)} s after the hold" if _finite(back) else "never",
+                      "recovers", _finite(back)),
+                Check("z RMS while held / normal", f"{fmt_fixed(zh, 2)} / {fmt_fixed(zn, 2)} "
+                      "rad/s", "z ~ 0 while held (no larger than normal)",
+                      None if not (_finite(zh) and _finite(zn)) else zh <= zn),
+                Check("safety faults", _faults(r.get("faults")), "none",
+                      not r.get("faults"), headline=False)],
+        body=md_table(["segment", "z RMS (rad/s)", "residual w C_d z RMS (N*m)",
+                       "residual / RMS(tau_e)", "tau_e RMS (N*m)", "ticks"], rows))
+
+
+@_renderer("control", "boundary_layer")
+def _control_boundary(r: Mapping) -> Section:
+    rows = [[fmt_num(x.get("B_kgm2")), f"{fmt_num(x.get('K_v'))} ({x.get('K_v_name')})",
+             fmt_fixed(x.get("omega_n_rad_s"), 0), fmt_num(x.get("damping_ratio"), 2),
+             fmt_num(x.get("max_real_part")), fmt_num(x.get("settling_time_s"))]
+            for x in r.get("rows") or []]
+    return Section(
+        title="Boundary layer (eq. boundary_Layer)",
+        intro=[f"The fast SEA mode B eta'' + K_v eta' + K eta = 0 for K = "
+               f"{fmt_num(r.get('K'))} N*m/rad and a range of rotor inertias B, with the "
+               "paper's K_v = 1e-3 and the K_v chosen here (damping ratio 0.7): with the "
+               "paper's value the mode is undamped and takes minutes to settle. Why: "
+               "[decision 0008](../decisions/0008-kv-from-boundary-layer-damping.md)."],
+        body=md_table(["B (kg m^2)", "K_v (N*m*s/rad)", "omega_n (rad/s)", "damping ratio",
+                       "max Re(lambda)", "2 % settling (s)"], rows))
+
+
+# --------------------------------------------------------------------------- anomaly
+
+_SCEN = ("asynchronisation", "imbalance", "holding")
+_DETECTORS = {"both": "multimodal (torque deviation at the encoder phase)",
+              "torque": "torque alone (raw windows)", "encoder": "encoder alone",
+              "both_channels": "the paper's channel layout"}
+
+
+@_renderer("anomaly", "benchmark")
+def _anomaly(r: Mapping) -> Section:
+    auc, ci = r.get("auc") or {}, r.get("auc_ci95") or {}
+    cfg, tim = r.get("config") or {}, r.get("timings") or {}
+    dets = [d for d in _DETECTORS if any(d in (auc.get(s) or {}) for s in _SCEN)]
+    head = md_table(["detector"] + list(_SCEN), [
+        [_DETECTORS[d]] + [f"{fmt_fixed(_get(auc, s, d), 3)} {fmt_ci(_get(ci, s, d))}"
+                           for s in _SCEN] for d in dets])
+    diff = r.get("auc_difference") or {}
+    drows = []
+    for key, label in (("both_minus_torque", "multimodal - torque alone"),
+                       ("both_minus_encoder", "multimodal - encoder alone"),
+                       ("both_minus_both_channels", "multimodal - the paper's layout")):
+        cells = []
+        for s in _SCEN:
+            d = _get(diff, s, key) or {}
+            p = d.get("p_not_above")
+            cells.append(f"{fmt_signed(d.get('difference'))} "
+                         f"{fmt_ci(d.get('difference_ci95'), signed=True)}; "
+                         f"{fmt_fixed(p, 2) if _finite(p) else 'n/a'}")
+        drows.append([label] + cells)
+    sev = r.get("auc_by_severity") or {}
+    srows = []
+    for s in _SCEN:
+        for lvl in ("low", "medium", "high"):
+            v = _get(sev, s, lvl) or {}
+            srows.append([s, lvl] + [fmt_fixed(v.get(d), 3) for d in dets])
+    base = r.get("baselines") or {}
+    brows = [[name] + [fmt_fixed(_get(base, name, s, "both"), 3) for s in _SCEN]
+             for name in sorted(base)]
+    wear = r.get("auc_per_wearer") or {}
+    kinds = r.get("conflict_kinds") or {}
+    wrows = []
+    test_w = cfg.get("test_wearers") or []
+    for s in _SCEN:
+        vals = _get(wear, s, "both") or []
+        ks = kinds.get(s) or []
+        wrows.append([s] + [f"{fmt_fixed(v, 2)} ({ks[i] if i < len(ks) else ''})"
+                            for i, v in enumerate(vals)])
+    checks, not_met = [], []
+    for s in ("asynchronisation", "imbalance"):
+        v = _get(auc, s, "both")
+        checks.append(Check(f"AUC, multimodal, {s} (medium)",
+                            f"{fmt_fixed(v, 4)} {fmt_ci(_get(ci, s, 'both'))}", ">= 0.90",
+                            _ge(v, 0.90)))
+        lo = (_get(ci, s, "both") or [None])[0]
+        if _ge(v, 0.90) and _finite(lo) and lo < 0.90:
+            not_met.append(f"AUC, multimodal, {s}: {fmt_fixed(v, 4)} meets 0.90, but its "
+                           f"95 % wearer-bootstrap interval reaches down to {fmt_fixed(lo, 3)}: "
+                           f"{fmt_num(cfg.get('n_test'))} held-out wearers cannot tell it "
+                           "from a value below 0.90.")
+    for s in ("asynchronisation", "imbalance"):
+        for d in ("torque", "encoder"):
+            b, o = _get(auc, s, "both"), _get(auc, s, d)
+            dd = _get(diff, s, f"both_minus_{d}") or {}
+            checks.append(Check(f"multimodal >= {_DETECTORS[d]}, {s}",
+                                f"{fmt_fixed(b, 4)} vs {fmt_fixed(o, 4)} "
+                                f"({fmt_signed(dd.get('difference'))} "
+                                f"{fmt_ci(dd.get('difference_ci95'), signed=True)})", ">=",
+                                None if not (_finite(b) and _finite(o)) else b >= o))
+            lo = (dd.get("difference_ci95") or [None])[0]
+            if _finite(b) and _finite(o) and b >= o and _finite(lo) and lo < 0:
+                not_met.append(f"multimodal >= {_DETECTORS[d]}, {s}: holds on the point "
+                               f"estimate only ({fmt_signed(dd.get('difference'))}, interval "
+                               f"{fmt_ci(dd.get('difference_ci95'), signed=True)} includes "
+                               "0).")
+    med = _get(tim, "score_window_numpy_us", "median")
+    p99 = _get(tim, "score_window_numpy_us", "p99")
+    checks.append(Check("scoring one window (numpy, median / p99)",
+                        f"{fmt_num(med)} / {fmt_num(p99)} us", "<= 0.5 ms",
+                        _le(p99, 500.0)))
+    train = tim.get("train_vae_s") or {}
+    trows = [["score one window, numpy (median / p99)", f"{fmt_num(med)} / {fmt_num(p99)} us"],
+             ["score one window, torch (median)",
+              f"{fmt_num(_get(tim, 'score_window_torch_us', 'median'))} us"],
+             ["one streaming push (median / p99 / max)",
+              f"{fmt_num(_get(tim, 'push_us', 'median'))} / "
+              f"{fmt_num(_get(tim, 'push_us', 'p99'))} / "
+              f"{fmt_num(_get(tim, 'push_us', 'max'))} us"],
+             ["training the VAEs", ", ".join(f"{k} {fmt_s(v)}" for k, v in train.items())],
+             ["simulating training / test recordings",
+              f"{fmt_s(tim.get('simulate_train_s'))} / {fmt_s(tim.get('simulate_test_s'))}"],
+             ["whole run", fmt_s(tim.get("total_s"))]]
+    prot = r.get("protocol") or {}
+    return Section(
+        title="AUC on held-out wearers",
+        intro=[f"Trained without labels on the normal recordings of "
+               f"{fmt_num(cfg.get('n_train'))} training wearers "
+               f"({', '.join(cfg.get('train_wearers') or [])}; "
+               f"{fmt_num(cfg.get('seconds_train'))} s per task, all five tasks), tested on "
+               f"{fmt_num(cfg.get('n_test'))} held-out wearers "
+               f"({', '.join(test_w)}) walking through one labelled conflict each; recorded "
+               f"in {prot.get('mode')} mode (the robot assisting), scores calibrated per "
+               f"wearer ({prot.get('calibration')}), torque template `{prot.get('template')}`, "
+               f"score pooled over {fmt_num(prot.get('score_pool_s'))} s blocks, ablation by "
+               f"{prot.get('ablation')}. Intervals: 95 % bootstrap over held-out wearers "
+               f"({fmt_num(cfg.get('n_boot'))} resamples). The paper's Fig. 9: the "
+               "multimodal detector above each single input in both scenarios; the issue: "
+               "AUC >= 0.90 for asynchronisation and imbalance."],
+        checks=checks, not_met=not_met,
+        body=["Medium severity, AUC [95 % interval]:", ""] + head + [
+            "", "Paired differences on the same resamples (difference [95 %]; share of "
+                "resamples where the multimodal detector is not above):", ""] + md_table(
+            ["difference"] + list(_SCEN), drows) + [
+            "", "By severity:", ""] + md_table(
+            ["scenario", "severity"] + [_DETECTORS[d] for d in dets], srows) + [
+            "", "Non-learned and classical baselines on the multimodal detector's channels "
+                "(medium):", ""] + md_table(["baseline"] + list(_SCEN), brows) + [
+            "", "Per held-out wearer (multimodal, medium; the conflict kind drawn):",
+            ""] + md_table(["scenario"] + list(test_w), wrows) + [
+            "", "Timings:", ""] + md_table(["what", "time"], trows))
+
+
+# --------------------------------------------------------------------------- translator
+
+_TASKS = ("stair_ascent", "stair_descent", "squat", "sit_to_stand")
+_PAPER_NN = {"stair_ascent": 3.33, "stair_descent": 2.64, "squat": 2.93, "sit_to_stand": 2.89}
+
+
+@_renderer("translator", "benchmark_10")
+@_renderer("translator", "benchmark_20")
+def _translator(r: Mapping) -> Section:
+    rmse = r.get("rmse_deg") or {}
+    models = list(r.get("models") or [])
+    cfg = r.get("config") or {}
+    body, checks = [], []
+    wins = r.get("nn_beats_all_baselines") or {}
+    for task in [t for t in _TASKS if t in rmse] + sorted(set(rmse) - set(_TASKS)):
+        rows = []
+        for j in sorted(rmse[task], key=lambda k: int(k)):
+            cell = rmse[task][j]
+            vals = {m: _get(cell, m, "mean") for m in models}
+            best = min((v for v in vals.values() if _finite(v)), default=None)
+            rows.append([j] + [(f"**{fmt_fixed(vals[m], 2)}**" if vals[m] == best else
+                                fmt_fixed(vals[m], 2)) + f" +/- {fmt_fixed(_get(cell, m, 'sd'), 2)}"
+                               for m in models])
+        body += [f"{task.replace('_', ' ')} (LOWO RMSE in deg, mean +/- SD over held-out "
+                 "wearers; lowest in bold):", ""] + md_table(
+            ["J_d" if task in ("squat", "sit_to_stand") else "J"] + models, rows) + [""]
+    for task, by_j in wins.items():
+        for j, won in by_j.items():
+            nn = _get(rmse, task, j, "nn", "mean")
+            checks.append(Check(f"NN lowest of all models, {task.replace('_', ' ')} "
+                                f"({'J_d' if task in ('squat', 'sit_to_stand') else 'J'} "
+                                f"= {j})",
+                                f"NN {fmt_fixed(nn, 2)} deg", "lowest (paper NN "
+                                f"{_PAPER_NN.get(task, float('nan')):.2f} deg)",
+                                bool(won)))
+    return Section(
+        title=f"Leave-one-wearer-out RMSE, {len(r.get('wearer_ids') or [])} wearers",
+        intro=["Each wearer in turn is held out; every model is fitted on the others' "
+               "walking weights to predict the held-out wearer's task weights, the prediction "
+               "is decoded with the DMP and compared with the wearer's recorded trajectory "
+               f"(RMSE over the cycle and the joints {', '.join(r.get('joints') or [])}, in "
+               "degrees). Baselines are tuned inside the training wearers; `mean` predicts "
+               "the training wearers' mean (the normative trajectory). Target (paper Tables "
+               "II-III): the NN lowest on every task. Wall time "
+               f"{fmt_s(r.get('wall_time_s'))} (seed {fmt_num(cfg.get('seed'))})."],
+        checks=checks, body=body)
+
+
+# --------------------------------------------------------------------------- hil
+
+_METHOD_NAMES = {"exohil": "exohil (HILBayesOpt)",
+                 "authors_bayes_opt": "the authors' bayes_opt protocol",
+                 "cmaes": "CMA-ES", "random": "random search"}
+
+
+def _hil_rows(methods: Mapping) -> list[list]:
+    rows = []
+    for m, d in methods.items():
+        e, f = d.get("evals_to_5pct") or {}, d.get("final_cost_over_best") or {}
+        emed = e.get("median")
+        rows.append([_METHOD_NAMES.get(m, m),
+                     "not reached" if not _finite(emed) else fmt_num(emed),
+                     fmt_pct(d.get("reached"), 0),
+                     f"{fmt_fixed(f.get('median'), 2)} {fmt_ci(f.get('iqr'), 2)}",
+                     f"{fmt_num(_get(d, 'proposal_s', 'median'))} / "
+                     f"{fmt_num(_get(d, 'proposal_cpu_s', 'median'))}",
+                     fmt_num(d.get("n_runs"))])
+    return rows
+
+
+@_renderer("hil", "surrogate_quick")
+@_renderer("hil", "surrogate_full")
+@_renderer("hil", "simulator")
+def _hil(r: Mapping) -> Section:
+    methods = r.get("methods") or {}
+    checks, not_met = [], []
+    ex = _get(methods, "exohil", "final_cost_over_best", "median")
+    for m in ("authors_bayes_opt", "cmaes"):
+        o = _get(methods, m, "final_cost_over_best", "median")
+        if _finite(ex) and _finite(o):
+            checks.append(Check(f"exohil ends closer to the best than {_METHOD_NAMES[m]}",
+                                f"final / best {fmt_fixed(ex, 2)} vs {fmt_fixed(o, 2)}",
+                                "lower", bool(ex < o)))
+    settings = r.get("method_settings") or {}
+    starts = _get(settings, "authors_bayes_opt", "acq_starts")
+    ev = r.get("evaluator")
+    return Section(
+        title=f"Optimisers compared ({ev} evaluator)",
+        intro=[f"{fmt_num(r.get('n_wearers'))} held-out wearers x "
+               f"{len(r.get('seeds') or [])} seeds, {fmt_num(r.get('n_evals'))} evaluations "
+               f"({fmt_num(r.get('simulated_minutes'))} simulated minutes) per run, lambda = "
+               f"{fmt_num(r.get('lambda'))}, {fmt_num(r.get('dimension'))} free weights"
+               + (f"; the authors' protocol at {fmt_num(starts)} acquisition starts" if starts
+                  else "") + f". {r.get('evaluator_note', '')}. final / best: the "
+               "noise-free cost of the finally deployed profile over the best noise-free "
+               "cost any method found for the wearer (median [IQR] over runs); reached: the "
+               f"share of runs whose deployed profile came within {fmt_pct(r.get('band'), 0)} "
+               "of that best. Issue 8: exohil needs fewer evaluations than the authors' "
+               f"protocol and CMA-ES. Wall time {fmt_s(r.get('wall_s'))} "
+               f"({r.get('backend')} backend)."],
+        checks=checks, not_met=not_met,
+        body=md_table(["method", "evaluations to the band (median)", "reached",
+                       "final / best (median [IQR])", "s per proposal, wall / CPU (median)",
+                       "runs"], _hil_rows(methods)))
+
+
+# --------------------------------------------------------------------------- demo
+
+@_renderer("demo", "full")
+@_renderer("demo", "quick")
+def _demo(r: Mapping) -> Section:
+    cfg = r.get("config") or {}
+    quick = bool(cfg.get("quick"))
+    tim = r.get("timing_s") or {}
+    total = tim.get("total")
+    lim = 180.0 if quick else 1200.0
+    checks = [Check("total time", fmt_s(total), f"<= {fmt_num(lim / 60)} min",
+                    _le(total, lim))]
+    coh = r.get("cohort") or {}
+    checks.append(Check("cohort match_fraction", fmt_fixed(coh.get("match_fraction"), 3),
+                        ">= 0.9", _ge(coh.get("match_fraction"), 0.9)))
+    an = _get(r, "anomaly", "benchmark", "auc") or {}
+    for s in ("asynchronisation", "imbalance"):
+        v = _get(an, s, "both")
+        if v is not None:
+            checks.append(Check(f"anomaly AUC, multimodal, {s}", fmt_fixed(v, 3), ">= 0.90",
+                                _ge(v, 0.90)))
+    imp = r.get("impedance") or {}
+    hil = r.get("hil") or {}
+    modes = r.get("modes") or {}
+    fw = modes.get("finding_walking") or {}
+    ovt = fw.get("optimised_vs_transparent") or {}
+    if ovt:
+        checks.append(Check("walking, optimised vs transparent: extensor-like effort",
+                            fmt_signed(ovt.get("extensor_change_pct"), 1) + " %", "lower (paper)",
+                            ovt.get("lower_extensor")))
+        checks.append(Check("walking, optimised vs transparent: flexor-like effort",
+                            fmt_signed(ovt.get("flexor_change_pct"), 1) + " %", "lower (paper)",
+                            ovt.get("lower_flexor")))
+    frows = [[k.replace("_vs_", " vs "), fmt_signed(v.get("extensor_change_pct"), 1) + " %",
+              fmt_signed(v.get("flexor_change_pct"), 1) + " %"] for k, v in fw.items()]
+    body = md_table(["stage", "time"], [[k, fmt_s(v)] for k, v in tim.items()]) + [""]
+    body += md_table(["quantity", "value"], [
+        ["Fig. 12 stage: w in normal walking / minimum while held",
+         f"{fmt_fixed(imp.get('w_normal_mean'), 2)} / {fmt_fixed(imp.get('w_min_hold'), 2)}"],
+        ["Fig. 12 stage: z RMS normal / held (rad/s)",
+         f"{fmt_fixed(imp.get('z_rms_normal'), 2)} / {fmt_fixed(imp.get('z_rms_hold'), 2)}"],
+        [f"HIL, wearer {hil.get('wearer')}, lambda {fmt_num(hil.get('lambda'))} "
+         f"({hil.get('evaluator')} evaluator, {hil.get('score_source')} score): J_HIL start "
+         "-> best observed", f"{fmt_num(hil.get('start_cost'))} -> "
+                             f"{fmt_num(hil.get('best_cost'))}"],
+        ["HIL evaluations / simulated minutes / converged",
+         f"{fmt_num(hil.get('n_evaluations'))} / {fmt_num(hil.get('simulated_minutes'))} / "
+         f"{'yes' if hil.get('converged') else 'no'}"]])
+    if frows:
+        body += ["", "Walking, effort proxies by mode (change of the first against the "
+                     "second):", ""] + md_table(["modes", "extensor-like", "flexor-like"],
+                                                frows)
+    return Section(
+        title="Quick demo" if quick else "Full demo",
+        intro=[f"`exohil demo{' --quick' if quick else ''}`: cohort, anomaly benchmark and "
+               "detector, translator benchmark, the Fig. 12 stage, the new wearer's HIL "
+               "session on the simulator with the VAE score, the optimisers compared, and "
+               f"the modes evaluation ({fmt_num(cfg.get('n_wearers'))} training wearers, "
+               f"seed {fmt_num(cfg.get('seed'))}). The paper (Figs. 14, 16): the optimised "
+               "mode lowers the effort against transparent mode."],
+        checks=checks, body=body)

@@ -1,0 +1,267 @@
+"""Measure the numbers of the results pages again: run every study's commands in a scratch
+directory and wrap each command's ``--json`` output into docs/results/data/<study>.json.
+
+    python tools/refresh_results.py                      # every study (hours: see --list)
+    python tools/refresh_results.py --only control       # one study
+    python tools/refresh_results.py --only anomaly/benchmark   # one entry, the others kept
+    python tools/refresh_results.py --quick --render     # smoke run of the quick variants
+    python tools/refresh_results.py --list               # the commands, nothing run
+
+An entry is ``{"name", "setup", "command", "date", "wall_s", "machine", "result"}``
+(exohil.report.results describes the envelope); ``setup`` commands make the files the
+command reads (the README cohort ``c.h5``, ...) and run once per scratch directory. The
+commands are the ones a reader types: ``exohil ...`` runs the installed CLI,
+``python benchmarks/...`` this checkout's benchmark scripts. ``--quick`` runs the short
+variant of each command (the numbers mean nothing; it checks that the pipeline runs) and
+writes to build/results-quick/ unless ``--data`` is given, so it never overwrites the
+committed data. After a refresh, render the pages with
+``exohil report results --data docs/results/data --out docs/results`` (or ``--render``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+COHORT = "exohil cohort generate --subjects 10 --seed 0 --out c.h5"
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One entry of a study's data file: ``command`` (the full measurement) and ``quick``
+    (its smoke variant; None: skipped by ``--quick``)."""
+
+    study: str
+    name: str
+    command: str
+    setup: tuple[str, ...] = ()
+    quick: str | None = None
+    quick_setup: tuple[str, ...] | None = None
+    note: str = ""
+
+
+SPECS: tuple[Spec, ...] = (
+    Spec("cohort", "generate", COHORT + " --json", quick=COHORT + " --json"),
+    Spec("cohort", "stats", "exohil cohort stats c.h5 --json", setup=(COHORT,),
+         quick="exohil cohort stats c.h5 --json"),
+    Spec("primitives", "bench", "python benchmarks/bench_primitives.py --json",
+         quick="python benchmarks/bench_primitives.py --quick --json"),
+    Spec("dynamics", "bench", "python benchmarks/bench_dynamics.py --json",
+         quick="python benchmarks/bench_dynamics.py --quick --json"),
+    Spec("simulator", "transparent_run",
+         "exohil sim run --cohort c.h5 --wearer 0 --task walking --mode transparent "
+         "--seconds 20 --out run.mcap --json", setup=(COHORT,),
+         quick="exohil sim run --cohort c.h5 --wearer 0 --task walking --mode transparent "
+               "--seconds 4 --out run.mcap --json"),
+    Spec("simulator", "bench", "python benchmarks/bench_sim.py --json",
+         quick="python benchmarks/bench_sim.py --seconds 0.5 --json"),
+    Spec("control", "normative_run",
+         "exohil sim run --cohort c.h5 --wearer 0 --task walking --mode normative "
+         "--seconds 30 --out n.mcap --json", setup=(COHORT,),
+         quick="exohil sim run --cohort c.h5 --wearer 0 --task walking --mode normative "
+               "--seconds 5 --out n.mcap --json"),
+    Spec("control", "wearers", "exohil control wearers --cohort c.h5 --json", setup=(COHORT,),
+         quick="exohil control wearers --cohort c.h5 --wearers 0 --seconds 5 --json"),
+    Spec("control", "fallback", "exohil control fallback --cohort c.h5 --json",
+         setup=(COHORT,),
+         quick="exohil control fallback --cohort c.h5 --seconds 8 --json"),
+    Spec("control", "holding_standin", "exohil control holding --out fig12.png --json",
+         quick="exohil control holding --out fig12.png --seconds 12 --json"),
+    Spec("control", "boundary_layer", "exohil control boundary-layer --json",
+         quick="exohil control boundary-layer --json"),
+    Spec("control", "bench", "python benchmarks/bench_control.py --json",
+         quick="python benchmarks/bench_control.py --steps 300 --json"),
+    Spec("anomaly", "benchmark", "exohil anomaly benchmark --json",
+         quick="exohil anomaly benchmark --quick --json"),
+    Spec("translator", "benchmark_10",
+         "exohil translator benchmark --subjects 10 --seed 0 --jobs 1 --json",
+         quick="exohil translator benchmark --quick --json"),
+    Spec("hil", "surrogate_quick",
+         "exohil hil benchmark --quick --jobs 1 --methods "
+         "exohil,authors_bayes_opt,cmaes,random --json",
+         quick="exohil hil benchmark --quick --wearers 1 --seeds 1 --minutes 1 "
+               "--methods exohil,cmaes,random --json"),
+    Spec("hil", "bench_bayesopt", "python benchmarks/bench_bayesopt.py --json",
+         quick="python benchmarks/bench_bayesopt.py --dim 10 --obs 20 --repeats 1 --json"),
+    Spec("demo", "full", "exohil demo --out demo --json",
+         quick="exohil demo --quick --out demo --json"),
+)
+
+STUDY_ORDER = tuple(dict.fromkeys(s.study for s in SPECS))
+
+
+@dataclass
+class Runner:
+    """Runs commands in one scratch directory; each setup command runs once there."""
+
+    workdir: Path
+    env: dict = field(default_factory=dict)
+    done_setup: set = field(default_factory=set)
+
+    def argv(self, command: str) -> list[str]:
+        argv = shlex.split(command)
+        if argv and argv[0] == "python":
+            argv[0] = sys.executable
+            if len(argv) > 1 and argv[1].startswith("benchmarks/"):
+                argv[1] = str(ROOT / argv[1])
+        elif argv and argv[0] == "exohil":
+            exe = shutil.which("exohil", path=str(Path(sys.executable).parent)) \
+                or shutil.which("exohil")
+            argv = [exe, *argv[1:]] if exe else [sys.executable, "-m", "exohil", *argv[1:]]
+        return argv
+
+    def run(self, command: str) -> subprocess.CompletedProcess:
+        proc = subprocess.run(self.argv(command), cwd=self.workdir, env=self.env,
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            tail = "\n".join(proc.stderr.strip().splitlines()[-15:])
+            raise RuntimeError(f"`{command}` failed with exit code {proc.returncode}:\n{tail}")
+        return proc
+
+    def setup(self, commands) -> None:
+        for c in commands:
+            if c not in self.done_setup:
+                print(f"  setup: {c}", file=sys.stderr)
+                self.run(c)
+                self.done_setup.add(c)
+
+    def measure(self, command: str, setup=()) -> dict:
+        from exohil.machine import machine_info
+
+        self.setup(setup)
+        load0 = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        proc = self.run(command)
+        wall = time.perf_counter() - t0
+        load1 = os.getloadavg()[0]
+        result = last_json(proc.stdout, command)
+        return {"setup": list(setup), "command": command,
+                "date": datetime.datetime.now(datetime.UTC).date().isoformat(),
+                "wall_s": round(wall, 1),
+                "machine": machine_info(loadavg_1min_before=round(load0, 2),
+                                        loadavg_1min_after=round(load1, 2)),
+                "result": result}
+
+
+def last_json(stdout: str, command: str = "") -> dict:
+    """The JSON object a command printed: its last non-empty stdout line."""
+    lines = [ln for ln in stdout.splitlines() if ln.strip()]
+    if not lines:
+        raise RuntimeError(f"`{command}` printed no JSON on stdout")
+    try:
+        obj = json.loads(lines[-1])
+    except json.JSONDecodeError as e:
+        raise RuntimeError(f"`{command}`: the last stdout line is not JSON ({e.msg})") from None
+    if not isinstance(obj, dict):
+        raise RuntimeError(f"`{command}`: expected one JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def select(only: str | None) -> list[Spec]:
+    """The specs named by ``--only`` (``study``, ``study/entry``, comma-separated)."""
+    if not only:
+        return list(SPECS)
+    picked = []
+    for item in (x.strip() for x in only.split(",") if x.strip()):
+        study, _, name = item.partition("/")
+        hits = [s for s in SPECS if s.study == study and (not name or s.name == name)]
+        if not hits:
+            known = ", ".join(f"{s.study}/{s.name}" for s in SPECS)
+            raise SystemExit(f"--only {item!r}: no such study or entry (known: {known})")
+        picked += [s for s in hits if s not in picked]
+    return picked
+
+
+def write_study(path: Path, study: str, new_entries: dict[str, dict]) -> None:
+    """Merge ``new_entries`` into the study's file (entries not re-run are kept), in the
+    order of SPECS."""
+    old = {}
+    if path.exists():
+        old = {e["name"]: e for e in json.loads(path.read_text())["entries"]}
+    merged = {**old, **new_entries}
+    order = [s.name for s in SPECS if s.study == study]
+    names = [n for n in order if n in merged] + sorted(n for n in merged if n not in order)
+    data = {"format": "exohil-results", "format_version": 1, "study": study,
+            "entries": [{"name": n, **{k: v for k, v in merged[n].items() if k != "name"}}
+                        for n in names]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1, sort_keys=False) + "\n", encoding="utf-8")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", help="study, study/entry, or a comma-separated list")
+    ap.add_argument("--quick", action="store_true",
+                    help="the short variant of each command (a smoke run)")
+    ap.add_argument("--data", type=Path, help="data directory (default docs/results/data; "
+                                              "build/results-quick/data with --quick)")
+    ap.add_argument("--workdir", type=Path, help="scratch directory (default: a temporary "
+                                                 "one, removed afterwards)")
+    ap.add_argument("--render", action="store_true",
+                    help="render the pages next to the data directory afterwards")
+    ap.add_argument("--list", action="store_true", help="print the commands and stop")
+    args = ap.parse_args(argv)
+
+    specs = select(args.only)
+    if args.quick:
+        specs = [s for s in specs if s.quick is not None]
+    if args.list:
+        for s in specs:
+            cmd = s.quick if args.quick else s.command
+            setup = s.quick_setup if args.quick and s.quick_setup is not None else s.setup
+            print(f"{s.study}/{s.name}: " + " && ".join([*setup, cmd]))
+        return 0
+    data = args.data or (ROOT / ("build/results-quick/data" if args.quick
+                                 else "docs/results/data"))
+    env = {**os.environ, "CI": "true"}
+    tmp = None
+    if args.workdir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="exohil-results-")
+        workdir = Path(tmp.name)
+    else:
+        workdir = args.workdir
+        workdir.mkdir(parents=True, exist_ok=True)
+    runner = Runner(workdir.resolve(), env)
+    failed = []
+    try:
+        by_study: dict[str, dict[str, dict]] = {}
+        for s in specs:
+            cmd = s.quick if args.quick else s.command
+            setup = s.quick_setup if args.quick and s.quick_setup is not None else s.setup
+            print(f"{s.study}/{s.name}: {cmd}", file=sys.stderr)
+            try:
+                entry = runner.measure(cmd, setup)
+            except RuntimeError as e:
+                print(f"  FAILED: {e}", file=sys.stderr)
+                failed.append(f"{s.study}/{s.name}")
+                continue
+            print(f"  {entry['wall_s']} s", file=sys.stderr)
+            by_study.setdefault(s.study, {})[s.name] = entry
+            write_study(data / f"{s.study}.json", s.study, by_study[s.study])
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    if args.render:
+        from exohil.report.results import write_result_pages
+        for p in write_result_pages(data, data.parent):
+            print(f"wrote {p}", file=sys.stderr)
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
