@@ -36,6 +36,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 COHORT = "exohil cohort generate --subjects 10 --seed 0 --out c.h5"
+# the separate 3-wearer cohort the simulator studies' detectors are trained on, so every
+# simulated wearer is new to them
+VAE_COHORT = "exohil cohort generate -n 3 --seed 11 --trials 2 --cycles 5 --out vae_cohort.h5"
+VAE_D = ("exohil anomaly train --cohort vae_cohort.h5 --out vae_d.npz --seconds 12 "
+         "--epochs 30 --source sim")
+VAE_D_QUICK = ("exohil anomaly train --cohort vae_cohort.h5 --out vae_d.npz --seconds 4 "
+               "--epochs 3 --source sim")
+VAE_HIL = ("exohil anomaly train --cohort vae_cohort.h5 --out vae.npz --seconds 12 --epochs 30 "
+           "--source sim --inputs both --template none --score-pool-s 0")
+VAE_HIL_QUICK = ("exohil anomaly train --cohort vae_cohort.h5 --out vae.npz --seconds 4 "
+                 "--epochs 3 --source sim --inputs both --template none --score-pool-s 0")
 
 
 @dataclass(frozen=True)
@@ -65,6 +76,21 @@ SPECS: tuple[Spec, ...] = (
          "--seconds 20 --out run.mcap --json", setup=(COHORT,),
          quick="exohil sim run --cohort c.h5 --wearer 0 --task walking --mode transparent "
                "--seconds 4 --out run.mcap --json"),
+    Spec("simulator", "motors_off_run",
+         "exohil sim run --cohort c.h5 --wearer 0 --task walking --mode motors_off "
+         "--seconds 20 --json", setup=(COHORT,),
+         quick="exohil sim run --cohort c.h5 --wearer 0 --task walking --mode motors_off "
+               "--seconds 4 --json"),
+    Spec("simulator", "transparent_all_run",
+         "exohil sim run --cohort c.h5 --wearer 0 --task walking --mode transparent "
+         "--actuated all --seconds 20 --json", setup=(COHORT,),
+         quick="exohil sim run --cohort c.h5 --wearer 0 --task walking --mode transparent "
+               "--actuated all --seconds 4 --json"),
+    Spec("simulator", "noexo_run",
+         "exohil sim run --cohort c.h5 --wearer 0 --task walking --mode noexo --seconds 20 "
+         "--json", setup=(COHORT,),
+         quick="exohil sim run --cohort c.h5 --wearer 0 --task walking --mode noexo "
+               "--seconds 4 --json"),
     Spec("simulator", "bench", "python benchmarks/bench_sim.py --json",
          quick="python benchmarks/bench_sim.py --seconds 0.5 --json"),
     Spec("control", "normative_run",
@@ -79,24 +105,84 @@ SPECS: tuple[Spec, ...] = (
          quick="exohil control fallback --cohort c.h5 --seconds 8 --json"),
     Spec("control", "holding_standin", "exohil control holding --out fig12.png --json",
          quick="exohil control holding --out fig12.png --seconds 12 --json"),
+    Spec("control", "holding_vae",
+         "exohil control holding --out fig12.png --anomaly-model vae_d.npz --severity high "
+         "--json", setup=(VAE_COHORT, VAE_D),
+         quick="exohil control holding --out fig12.png --anomaly-model vae_d.npz "
+               "--severity high --json", quick_setup=(VAE_COHORT, VAE_D_QUICK)),
+    Spec("control", "holding_vae_calibrated",
+         "exohil control holding --out fig12.png --anomaly-model vae_d.npz "
+         "--wearer-calibration 15 --json", setup=(VAE_COHORT, VAE_D),
+         quick="exohil control holding --out fig12.png --anomaly-model vae_d.npz "
+               "--wearer-calibration 15 --json", quick_setup=(VAE_COHORT, VAE_D_QUICK)),
+    Spec("control", "diagnose", "exohil control diagnose --cohort c.h5 --json",
+         setup=(COHORT,), quick="exohil control diagnose --cohort c.h5 --seconds 6 --json"),
+    Spec("control", "diagnose_phase0",
+         "exohil control diagnose --cohort c.h5 --heel-strike-delay 0 --json", setup=(COHORT,),
+         quick="exohil control diagnose --cohort c.h5 --heel-strike-delay 0 --seconds 6 "
+               "--json"),
+    Spec("control", "velocity_floor",
+         "exohil control diagnose --cohort c.h5 --velocity-floor --json", setup=(COHORT,),
+         quick="exohil control diagnose --cohort c.h5 --velocity-floor --seconds 6 --json"),
+    Spec("control", "hold_w",
+         "exohil control diagnose --hold-w 0.6 --json",
+         quick="exohil control diagnose --hold-w 0.6 --seconds 10 --json"),
+    Spec("control", "sweep_actuators",
+         "exohil control sweep --plant sim --betas 50 --actuator "
+         "gear100,gear70,gear50,gear70-30nm --cohort c.h5 --json", setup=(COHORT,),
+         quick="exohil control sweep --plant sim --betas 50 --actuator gear100 --cohort c.h5 "
+               "--seconds 5 --json"),
     Spec("control", "boundary_layer", "exohil control boundary-layer --json",
          quick="exohil control boundary-layer --json"),
     Spec("control", "bench", "python benchmarks/bench_control.py --json",
          quick="python benchmarks/bench_control.py --steps 300 --json"),
     Spec("anomaly", "benchmark", "exohil anomaly benchmark --json",
          quick="exohil anomaly benchmark --quick --json"),
+    Spec("anomaly", "held_out_12", "exohil anomaly benchmark --config held-out-12 --json"),
+    Spec("anomaly", "validate", "exohil anomaly benchmark --config validate --json"),
     Spec("translator", "benchmark_10",
          "exohil translator benchmark --subjects 10 --seed 0 --jobs 1 --json",
          quick="exohil translator benchmark --quick --json"),
+    Spec("translator", "benchmark_20",
+         "exohil translator benchmark --subjects 20 --seed 1 --json"),
+    Spec("translator", "null",
+         "exohil translator benchmark --config null --subjects 10 --seed 0 --kernels 20 "
+         "--discrete-kernels 15 --json",
+         quick="exohil translator benchmark --config null --quick --json"),
     Spec("hil", "surrogate_quick",
          "exohil hil benchmark --quick --jobs 1 --methods "
          "exohil,authors_bayes_opt,cmaes,random --json",
          quick="exohil hil benchmark --quick --wearers 1 --seeds 1 --minutes 1 "
                "--methods exohil,cmaes,random --json"),
+    Spec("hil", "surrogate_full",
+         "exohil hil benchmark --minutes 14 --wearers 5 --seeds 1 --methods "
+         "exohil,authors_bayes_opt,cmaes,random --jobs 2 --json"),
+    Spec("hil", "simulator",
+         "exohil hil benchmark --config simulator --anomaly-model vae.npz --minutes 5 "
+         "--wearers 5 --seeds 3 --methods exohil,cmaes,random --jobs 2 --json",
+         setup=(VAE_COHORT, VAE_HIL),
+         quick="exohil hil benchmark --config simulator --anomaly-model vae.npz --minutes 1 "
+               "--wearers 1 --seeds 1 --methods exohil,random --json",
+         quick_setup=(VAE_COHORT, VAE_HIL_QUICK)),
+    Spec("hil", "session_14min",
+         "exohil hil run --evaluator simulator --anomaly-model vae.npz --lambda 0.5 "
+         "--minutes 14 --wearer 3 --halve-after 0 --out t14 --json",
+         setup=(VAE_COHORT, VAE_HIL),
+         quick="exohil hil run --evaluator simulator --anomaly-model vae.npz --lambda 0.5 "
+               "--minutes 1 --wearer 3 --halve-after 0 --out t14 --json",
+         quick_setup=(VAE_COHORT, VAE_HIL_QUICK)),
+    Spec("hil", "lambda_sweep",
+         "exohil hil run --evaluator simulator --anomaly-model vae.npz --lambda sweep "
+         "--minutes 14 --wearer 3 --out sweep --recheck 8 --json",
+         setup=(VAE_COHORT, VAE_HIL),
+         quick="exohil hil run --evaluator simulator --anomaly-model vae.npz --lambda sweep "
+               "--minutes 0.5 --wearer 3 --out sweep --recheck 1 --json",
+         quick_setup=(VAE_COHORT, VAE_HIL_QUICK)),
     Spec("hil", "bench_bayesopt", "python benchmarks/bench_bayesopt.py --json",
          quick="python benchmarks/bench_bayesopt.py --dim 10 --obs 20 --repeats 1 --json"),
-    Spec("demo", "full", "exohil demo --out demo --json",
-         quick="exohil demo --quick --out demo --json"),
+    Spec("demo", "full", "exohil demo --out demo --json"),
+    Spec("demo", "quick", "exohil demo --quick --out demo-quick --json",
+         quick="exohil demo --quick --out demo-quick --json"),
 )
 
 STUDY_ORDER = tuple(dict.fromkeys(s.study for s in SPECS))
