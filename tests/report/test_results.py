@@ -228,3 +228,13 @@ def test_runner_wraps_a_command_into_an_entry(tmp_path):
         runner.measure("python -c \"raise SystemExit(3)\"")
     with pytest.raises(RuntimeError, match="not JSON"):
         runner.measure("python -c \"print('no json')\"")
+
+
+def test_links_from_the_results_pages_resolve():
+    import re
+    for page in [*PAGES.glob("*.md"), *(REPO / "docs" / "decisions").glob("*.md")]:
+        for target in re.findall(r"\]\(([^)#]+)\)", page.read_text()):
+            assert (page.parent / target).resolve().exists(), f"{page.name} links {target}"
+    for key, numbers in R._ENTRY_DECISIONS.items():
+        for n in numbers:
+            assert (REPO / "docs" / "decisions" / R._DECISIONS[n]).exists(), (key, n)

@@ -72,6 +72,53 @@ _STUDY_INTRO: dict[str, str] = {
     "demo": "`exohil demo`: the whole framework end to end on the virtual cohort.",
 }
 
+#: the decision records (docs/decisions/), linked from the sections they explain
+_DECISIONS = {
+    "0002": "0002-virtual-cohort.md", "0003": "0003-rhythmic-dmp-conventions.md",
+    "0004": "0004-discrete-dmp-scaling.md",
+    "0005": "0005-adaptive-oscillator-offset-and-stop-guard.md",
+    "0006": "0006-simulator-integrator.md",
+    "0007": "0007-sea-damping-and-torque-speed-envelope.md",
+    "0008": "0008-kv-from-boundary-layer-damping.md", "0009": "0009-saturated-robust-term.md",
+    "0010": "0010-weight-floor-and-score-calibration.md", "0011": "0011-qddr-rate-term.md",
+    "0012": "0012-kz-and-kg-scaled-with-w.md", "0013": "0013-transparent-torque-law.md",
+    "0014": "0014-observer-discretisation-and-beta.md",
+    "0015": "0015-controller-model-exo-links.md",
+    "0016": "0016-heel-strike-delay-compensation.md", "0017": "0017-numba-control-tick.md",
+    "0018": "0018-anomaly-assisted-data-and-wearer-calibration.md",
+    "0019": "0019-anomaly-torque-deviation-channels.md",
+    "0020": "0020-anomaly-score-pooling-and-vae-sizes.md",
+    "0021": "0021-anomaly-ablation-by-modality.md",
+    "0022": "0022-translator-model-and-baselines.md", "0023": "0023-hil-cost-in-si-units.md",
+    "0024": "0024-bo-bounds-halving-and-kernel.md", "0025": "0025-hil-evaluators.md",
+    "0026": "0026-mcap-logs.md", "0028": "0028-generated-results-pages.md",
+}
+_CONTROL_LOOP = ("0007", "0008", "0009", "0011", "0012", "0014", "0015", "0016")
+_ANOMALY = ("0018", "0019", "0020", "0021")
+_HIL = ("0023", "0024", "0025")
+_ENTRY_DECISIONS: dict[tuple[str, str], tuple[str, ...]] = {
+    ("cohort", "generate"): ("0002",), ("cohort", "stats"): ("0002",),
+    ("primitives", "bench"): ("0003", "0004", "0005"),
+    ("simulator", "transparent_run"): ("0006", "0013", "0026"),
+    ("simulator", "motors_off_run"): ("0007",), ("simulator", "transparent_all_run"): ("0013",),
+    ("simulator", "bench"): ("0006",),
+    ("control", "normative_run"): _CONTROL_LOOP, ("control", "wearers"): ("0013", "0007"),
+    ("control", "fallback"): ("0013",),
+    ("control", "holding_standin"): ("0010", "0012"),
+    ("control", "holding_vae"): ("0010", "0012", "0019"),
+    ("control", "holding_vae_calibrated"): ("0010", "0012", "0018"),
+    ("control", "hold_w"): ("0012",), ("control", "diagnose"): ("0007", "0016"),
+    ("control", "diagnose_phase0"): ("0016",), ("control", "sweep_actuators"): ("0007",),
+    ("control", "boundary_layer"): ("0008",), ("control", "bench"): ("0017",),
+    ("anomaly", "benchmark"): _ANOMALY, ("anomaly", "held_out_12"): _ANOMALY,
+    ("anomaly", "validate"): _ANOMALY,
+    ("translator", "benchmark_10"): ("0022", "0002"),
+    ("translator", "benchmark_20"): ("0022", "0002"), ("translator", "null"): ("0002",),
+    ("hil", "surrogate_quick"): _HIL, ("hil", "surrogate_full"): _HIL,
+    ("hil", "simulator"): _HIL, ("hil", "session_14min"): ("0025",),
+    ("hil", "lambda_sweep"): ("0023", "0025"), ("hil", "bench_bayesopt"): ("0024",),
+}
+
 _NOT_PEOPLE = ("All wearers are a virtual cohort generated around group-level reference data: "
                "these numbers show how the methods behave on that model, not how they "
                "generalise to people.")
@@ -168,7 +215,7 @@ def fmt_s(seconds) -> str:
     """A duration in seconds, as measured: ``'146 s'``, ``'12.3 s'``."""
     if not _finite(seconds):
         return fmt_num(seconds)
-    return f"{fmt_num(float(seconds), 3)} s"
+    return f"{fmt_num(seconds, 3)} s"
 
 
 def _cell(x) -> str:
@@ -343,7 +390,7 @@ def _render_entry(study: str, entry: Mapping) -> Section:
     return fn(entry["result"])
 
 
-def _section_lines(sec: Section, entry: Mapping) -> list[str]:
+def _section_lines(sec: Section, entry: Mapping, study: str = "") -> list[str]:
     out = [f"## {sec.title}", ""]
     for p in sec.intro:
         out += [p, ""]
@@ -357,6 +404,10 @@ def _section_lines(sec: Section, entry: Mapping) -> list[str]:
         out += ["**Met, with a reservation:**", ""] + [f"- {t}" for t in sec.caveats] + [""]
     if sec.body:
         out += list(sec.body) + [""]
+    links = [f"[{n}](../decisions/{_DECISIONS[n]})" for n in
+             _ENTRY_DECISIONS.get((study, entry["name"]), ()) if n in _DECISIONS]
+    if links:
+        out += ["Decisions behind it: " + ", ".join(links) + ".", ""]
     out += ["Command (in a scratch directory):", ""] + _reproduce(entry) + [""]
     return out
 
@@ -380,7 +431,7 @@ def render_study(data: Mapping) -> tuple[str, list[tuple[Section, Mapping]]]:
     for e in entries:
         sec = _render_entry(study, e)
         sections.append((sec, e))
-        lines += _section_lines(sec, e)
+        lines += _section_lines(sec, e, study)
     if not entries:
         lines += ["No measurements in the data file.", ""]
     return "\n".join(lines).rstrip("\n") + "\n", sections
@@ -707,7 +758,8 @@ def _control_wearers(r: Mapping) -> Section:
     for key, s in (r.get("summary") or {}).items():
         what, f, target = names.get(key, (key, fmt_num, str(s.get("target"))))
         n_met, n = s.get("n_met"), s.get("n")
-        checks.append(Check(what, f"met by {fmt_num(n_met)} of {fmt_num(n)} wearers "
+        checks.append(Check(f"{what}, per wearer",
+                            f"met by {fmt_num(n_met)} of {fmt_num(n)} wearers "
                             f"(median {f(s.get('median'))})", f"{target}, every wearer",
                             None if n is None else n_met == n))
         summary_rows.append([what, f(s.get("median")), f"{f(s.get('min'))} - {f(s.get('max'))}",
@@ -838,8 +890,7 @@ def _control_boundary(r: Mapping) -> Section:
         intro=[f"The fast SEA mode B eta'' + K_v eta' + K eta = 0 for K = "
                f"{fmt_g(r.get('K'))} N*m/rad and a range of rotor inertias B, with the "
                "paper's K_v = 1e-3 and the K_v chosen here (damping ratio 0.7): with the "
-               "paper's value the mode is undamped and takes minutes to settle. Why: "
-               "[decision 0008](../decisions/0008-kv-from-boundary-layer-damping.md)."],
+               "paper's value the mode is undamped and takes minutes to settle."],
         body=md_table(["B (kg m^2)", "K_v (N*m*s/rad)", "omega_n (rad/s)", "damping ratio",
                        "max Re(lambda)", "2 % settling (s)"], rows))
 
