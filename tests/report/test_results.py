@@ -238,3 +238,29 @@ def test_links_from_the_results_pages_resolve():
     for key, numbers in R._ENTRY_DECISIONS.items():
         for n in numbers:
             assert (REPO / "docs" / "decisions" / R._DECISIONS[n]).exists(), (key, n)
+
+
+QUICK = REPO / "tests" / "fixtures" / "results_quick"
+
+
+def test_every_renderer_runs_on_real_command_output(tmp_path):
+    """The quick variants' JSON (``tools/refresh_results.py --quick``, bulky arrays pruned)
+    covers the entries the committed data does not have yet."""
+    R.write_result_pages(QUICK, tmp_path)
+    seen = set()
+    for path in QUICK.glob("*.json"):
+        data = R.load_results(path)
+        for e in data["entries"]:
+            key = (data["study"], e["name"])
+            assert key in R._RENDERERS, key
+            seen.add(key)
+    missing = {(s.study, s.name) for s in _tool().SPECS if s.quick is not None} - seen
+    committed = {(R.load_results(p)["study"], e["name"])
+                 for p in DATA.glob("*.json") for e in R.load_results(p)["entries"]}
+    assert missing <= committed, f"no real output renders {sorted(missing - committed)}"
+    text = {p.stem: p.read_text() for p in tmp_path.glob("*.md")}
+    assert "## Lambda sweep (Fig. 13 analogue)" in text["hil"]
+    assert "## Where the residual comes from" in text["control"]
+    assert "## Quick demo" in text["demo"]
+    assert "| total time |" in text["demo"]
+    assert "n/a" not in text["cohort"]

@@ -422,7 +422,7 @@ def render_study(data: Mapping) -> tuple[str, list[tuple[Section, Mapping]]]:
              f"`docs/results/data/{study}.json`; regenerate the data with "
              f"`python tools/refresh_results.py --only {study}`. "
              "Decisions behind the methods: [decision records](../decisions/index.md).", ""]
-    if study not in ("dynamics",):
+    if study not in ("primitives", "dynamics"):
         lines += [_NOT_PEOPLE, ""]
     sections = []
     order = _ENTRY_ORDER.get(study, ())
@@ -622,10 +622,10 @@ _renderer("dynamics", "bench")(_bench_section(
 
 _renderer("hil", "bench_bayesopt")(_bench_section(
     "One proposal",
-    "Wall time of one `HILBayesOpt` proposal (GP fit and LCB acquisition) at the issue's size "
-    "(40 weights, 200 observations), warm (every proposal after the first) and cold (the "
-    "first after a resume), against `bayes_opt` at the authors' settings (10 acquisition "
-    "starts), one BLAS thread each. Target: < 1 s.",
+    "Wall time of one `HILBayesOpt` proposal (GP fit and LCB acquisition) at the size in the "
+    "case's name (the issue's: 40 weights, 200 observations), warm (every proposal after the "
+    "first) and cold (the first after a resume), against `bayes_opt` at the authors' "
+    "settings (10 acquisition starts), one BLAS thread each. Target: < 1 s.",
     lambda r: [Check(f"one proposal, {c.get('name')} ({c.get('metric')})",
                      f"{fmt_num(c.get('value'))} {c.get('unit', '')}".strip(), "< 1 s",
                      _le(c.get("value"), 1.0) if c.get("unit") == "s" else None)
@@ -694,8 +694,8 @@ def _sim_transparent(r: Mapping) -> Section:
              f"{fmt_num(eff.get('knee_flexor_rms_nm'))} ({fmt_num(eff.get('n_strides'))} "
              "strides)"],
             ["exo power per step (W)", fmt_num(r.get("power_per_step_w"))],
-            ["tracking RMSE (deg)", fmt_num(r.get("tracking_rmse_deg"))],
-            ["MCAP write (s)", fmt_num(r.get("write_s"))]]))
+            ["tracking RMSE (deg)", fmt_num(r.get("tracking_rmse_deg"))]]
+            + ([["MCAP write (s)", fmt_num(r.get("write_s"))]] if "write_s" in r else [])))
 
 
 # --------------------------------------------------------------------------- control
@@ -849,7 +849,7 @@ def _control_holding(r: Mapping) -> Section:
     calib = cal.get("wearer_calibration_s")
     title = "Holding conflict (Fig. 12 analogue): " + (
         "stand-in score" if r.get("stand_in_score") else "trained detector") + \
-        f", {r.get('severity')} hold" + (f", detector calibrated to the wearer on "
+        f", {r.get('severity')}-severity hold" + (f", detector calibrated to the wearer on "
                                          f"{fmt_g(calib)} s" if _finite(calib) else "")
     return Section(
         title=title,
@@ -1097,7 +1097,7 @@ def _hil_rows(methods: Mapping) -> list[list]:
         e, f = d.get("evals_to_5pct") or {}, d.get("final_cost_over_best") or {}
         emed = e.get("median")
         rows.append([_METHOD_NAMES.get(m, m),
-                     "not reached" if not _finite(emed) else fmt_num(emed),
+                     "not reached" if not _finite(emed) else fmt_g(emed),
                      fmt_pct(d.get("reached"), 0),
                      f"{fmt_fixed(f.get('median'), 2)} {fmt_ci(f.get('iqr'), 2)}",
                      f"{fmt_num(_get(d, 'proposal_s', 'median'))} / "
@@ -1113,6 +1113,19 @@ def _hil(r: Mapping) -> Section:
     methods = r.get("methods") or {}
     checks, not_met = [], []
     ex = _get(methods, "exohil", "final_cost_over_best", "median")
+
+    def evals(m):
+        v = _get(methods, m, "evals_to_5pct", "median")
+        return v if _finite(v) else math.inf
+
+    for m in ("authors_bayes_opt", "cmaes"):
+        if m in methods and "exohil" in methods:
+            a, b = evals("exohil"), evals(m)
+            txt = " vs ".join("not reached" if math.isinf(v) else fmt_g(v) for v in (a, b))
+            checks.append(Check(f"evaluations to the band: exohil vs {_METHOD_NAMES[m]} "
+                                "(median)", txt, "fewer",
+                                bool(a < b) if not (math.isinf(a) and math.isinf(b))
+                                else False))
     for m in ("authors_bayes_opt", "cmaes"):
         o = _get(methods, m, "final_cost_over_best", "median")
         if _finite(ex) and _finite(o):
@@ -1124,14 +1137,15 @@ def _hil(r: Mapping) -> Section:
     ev = r.get("evaluator")
     return Section(
         title=f"Optimisers compared ({ev} evaluator)",
-        intro=[f"{fmt_num(r.get('n_wearers'))} held-out wearers x "
-               f"{len(r.get('seeds') or [])} seeds, {fmt_num(r.get('n_evals'))} evaluations "
+        intro=[f"Held-out wearers: {fmt_num(r.get('n_wearers'))}; seeds per wearer and "
+               f"method: {len(r.get('seeds') or [])}; {fmt_num(r.get('n_evals'))} evaluations "
                f"({fmt_num(r.get('simulated_minutes'))} simulated minutes) per run, lambda = "
                f"{fmt_g(r.get('lambda'))}, {fmt_num(r.get('dimension'))} free weights"
                + (f"; the authors' protocol at {fmt_num(starts)} acquisition starts" if starts
                   else "") + f". {r.get('evaluator_note', '')}. final / best: the "
-               "noise-free cost of the finally deployed profile over the best noise-free "
-               "cost any method found for the wearer (median [IQR] over runs); reached: the "
+               + ("observed" if ev == "simulator" else "noise-free")
+               + " cost of the finally deployed profile over the best such cost any method "
+               "found for the wearer (median [IQR] over runs); reached: the "
                f"share of runs whose deployed profile came within {fmt_pct(r.get('band'), 0)} "
                "of that best. Issue 8: exohil needs fewer evaluations than the authors' "
                f"protocol and CMA-ES. Wall time {fmt_s(r.get('wall_s'))} "
@@ -1152,17 +1166,19 @@ def _demo(r: Mapping) -> Section:
     tim = r.get("timing_s") or {}
     total = tim.get("total")
     lim = 180.0 if quick else 1200.0
-    checks = [Check("total time", fmt_s(total), f"<= {fmt_num(lim / 60)} min",
+    checks = [Check("total time", fmt_s(total), f"<= {fmt_g(lim / 60)} min",
                     _le(total, lim))]
     coh = r.get("cohort") or {}
     checks.append(Check("cohort match_fraction", fmt_fixed(coh.get("match_fraction"), 3),
-                        ">= 0.9", _ge(coh.get("match_fraction"), 0.9)))
+                        ">= 0.9", _ge(coh.get("match_fraction"), 0.9), headline=False))
     an = _get(r, "anomaly", "benchmark", "auc") or {}
     for s in ("asynchronisation", "imbalance"):
         v = _get(an, s, "both")
         if v is not None:
-            checks.append(Check(f"anomaly AUC, multimodal, {s}", fmt_fixed(v, 3), ">= 0.90",
-                                _ge(v, 0.90)))
+            checks.append(Check(f"anomaly AUC, multimodal, {s}", fmt_fixed(v, 3),
+                                "(one held-out wearer in the quick demo: not an acceptance "
+                                "number)" if quick else ">= 0.90",
+                                None if quick else _ge(v, 0.90), headline=not quick))
     imp = r.get("impedance") or {}
     hil = r.get("hil") or {}
     modes = r.get("modes") or {}
@@ -1171,10 +1187,10 @@ def _demo(r: Mapping) -> Section:
     if ovt:
         checks.append(Check("walking, optimised vs transparent: extensor-like effort",
                             fmt_signed(ovt.get("extensor_change_pct"), 1) + " %", "lower (paper)",
-                            ovt.get("lower_extensor")))
+                            ovt.get("lower_extensor"), headline=not quick))
         checks.append(Check("walking, optimised vs transparent: flexor-like effort",
                             fmt_signed(ovt.get("flexor_change_pct"), 1) + " %", "lower (paper)",
-                            ovt.get("lower_flexor")))
+                            ovt.get("lower_flexor"), headline=not quick))
     frows = [[k.replace("_vs_", " vs "), fmt_signed(v.get("extensor_change_pct"), 1) + " %",
               fmt_signed(v.get("flexor_change_pct"), 1) + " %"] for k, v in fw.items()]
     body = md_table(["stage", "time"], [[k, fmt_s(v)] for k, v in tim.items()]) + [""]
