@@ -608,17 +608,17 @@ def _bench_section(title: str, intro: str, checks=()) -> Callable[[Mapping], Sec
 
 _renderer("primitives", "bench")(_bench_section(
     "Step time and batch rollout",
-    "One tick is an adaptive-oscillator step plus a DMP step (J = 20, M = 5 harmonics), "
-    "against a per-sample pure-Python implementation with an Euler-integrated DMP; the batch "
+    "One tick is an adaptive-oscillator step plus a DMP step, against a per-sample "
+    "pure-Python implementation with an Euler-integrated DMP; the batch "
     "rollout decodes many weight matrices at once against cached steady responses. The tick "
     "runs inside the 1 ms control period."))
 
 _renderer("dynamics", "bench")(_bench_section(
     "Model evaluation time",
-    "Median time per call of the planar model's `M`, `C`, `g` and forward dynamics for 2 "
-    "(knees) and 4 joints, against a textbook numpy implementation and, where installed, "
-    "Pinocchio, in the same run. The analytic and Pinocchio models agree to 1e-8 "
-    "(`tests/dynamics/test_dynamics.py`)."))
+    "Median time per call of the planar model's `M`, `C`, `g` and forward dynamics (knees "
+    "only and all four joints), against a textbook numpy implementation and, where "
+    "installed, Pinocchio, in the same run. That the analytic and Pinocchio models agree is "
+    "a test (`tests/dynamics/test_dynamics.py`)."))
 
 _renderer("hil", "bench_bayesopt")(_bench_section(
     "One proposal",
@@ -635,7 +635,7 @@ _renderer("hil", "bench_bayesopt")(_bench_section(
 _renderer("simulator", "bench")(_bench_section(
     "Simulator speed against solve_ivp",
     "Simulated seconds per wall second of the plant alone and of a closed loop through the "
-    "sensor model (2 and 4 joints), against `scipy.integrate.solve_ivp` (RK45) over each "
+    "sensor model, against `scipy.integrate.solve_ivp` (RK45) over each "
     "control period, in the same run."))
 
 
@@ -651,7 +651,7 @@ def _control_bench(r: Mapping) -> Section:
         title="Control step time",
         intro=["One tick of the controller with its observer (compiled with numba), on "
                "recorded walking frames, against a naive numpy implementation of the same law "
-               "in the same run; 2 and 4 joints."],
+               "in the same run."],
         checks=checks, body=_bench_table(r))
 
 
@@ -718,8 +718,8 @@ def _control_normative(r: Mapping) -> Section:
         intro=[f"Wearer {r.get('wearer_id')} walking {fmt_g(r.get('seconds'))} s in "
                f"{r.get('mode')} mode (the controller tracks the cohort's mean cycle; "
                f"`ControllerParams.simulator()`), actuated "
-               f"{', '.join(r.get('control_joints') or [])}; metrics on those joints, first "
-               "2 s skipped. " + _RESIDUAL],
+               f"{', '.join(r.get('control_joints') or [])}; metrics on those joints, after "
+               "the start-up. " + _RESIDUAL],
         checks=[Check("observer error", fmt_pct(dob), "<= 15 %", _le(dob, 0.15)),
                 Check("impedance-model residual", fmt_pct(res), "<= 20 %", _le(res, 0.20)),
                 Check("non-finite commands", fmt_num(nan), "0",
@@ -813,7 +813,7 @@ def _control_fallback(r: Mapping) -> Section:
                f"mode (law `{r.get('transparent_law')}`, "
                f"{r.get('transparent_accel_estimator')} acceleration, torque-rate corner "
                f"{fmt_g(r.get('transparent_torque_rate_cutoff_hz'))} Hz). Cuff torque RMS "
-               "from 1 s after the fault, against the same walk with the motors off and "
+               "after the fault, against the same walk with the motors off and "
                "with the transparent baseline controller. Target: the fallback is "
                "transparent, never heavier than the motors off."],
         checks=[Check("cuff torque after the fault vs motors off",
@@ -881,6 +881,8 @@ def _control_holding(r: Mapping) -> Section:
 
 @_renderer("control", "boundary_layer")
 def _control_boundary(r: Mapping) -> Section:
+    zeta = next((x.get("damping_ratio") for x in r.get("rows") or []
+                 if x.get("K_v_name") == "chosen"), None)
     rows = [[fmt_num(x.get("B_kgm2")), f"{fmt_num(x.get('K_v'))} ({x.get('K_v_name')})",
              fmt_fixed(x.get("omega_n_rad_s"), 0), fmt_num(x.get("damping_ratio"), 2),
              fmt_num(x.get("max_real_part")), fmt_num(x.get("settling_time_s"))]
@@ -889,8 +891,8 @@ def _control_boundary(r: Mapping) -> Section:
         title="Boundary layer (eq. boundary_Layer)",
         intro=[f"The fast SEA mode B eta'' + K_v eta' + K eta = 0 for K = "
                f"{fmt_g(r.get('K'))} N*m/rad and a range of rotor inertias B, with the "
-               "paper's K_v = 1e-3 and the K_v chosen here (damping ratio 0.7): with the "
-               "paper's value the mode is undamped and takes minutes to settle."],
+               "paper's K_v and the K_v chosen here (damping ratio "
+               f"{fmt_g(zeta)}): with the paper's value the mode is hardly damped."],
         body=md_table(["B (kg m^2)", "K_v (N*m*s/rad)", "omega_n (rad/s)", "damping ratio",
                        "max Re(lambda)", "2 % settling (s)"], rows))
 
@@ -1350,8 +1352,9 @@ def _control_sweep(r: Mapping) -> Section:
         title="Actuator classes",
         intro=["Named SEA classes with gains derived from the actuator "
                "(`ControllerParams.for_actuator`): the gear ratio changes B, the torque and "
-               "the speed limits together; `gear70-30nm` is hypothetical (gear 70 with the "
-               f"joint's 30 N*m kept). {fmt_g(r.get('seconds'))} s normative walking per "
+               "the speed limits together; `gear70-30nm` is hypothetical (the `gear70` class "
+               f"with the default torque limit kept). {fmt_g(r.get('seconds'))} s normative "
+               "walking per "
                "row for the residual and observer error; transparency is the cuff torque "
                "RMS with the motors off / transparent. Targets: residual <= 20 %, "
                "transparency >= 5x."],
