@@ -1174,13 +1174,15 @@ def _demo(r: Mapping) -> Section:
     checks.append(Check("cohort match_fraction", fmt_fixed(coh.get("match_fraction"), 3),
                         ">= 0.9", _ge(coh.get("match_fraction"), 0.9), headline=False))
     an = _get(r, "anomaly", "benchmark", "auc") or {}
+    acfg = _get(r, "anomaly", "benchmark", "config") or {}
     for s in ("asynchronisation", "imbalance"):
         v = _get(an, s, "both")
         if v is not None:
-            checks.append(Check(f"anomaly AUC, multimodal, {s}", fmt_fixed(v, 3),
-                                "(one held-out wearer in the quick demo: not an acceptance "
-                                "number)" if quick else ">= 0.90",
-                                None if quick else _ge(v, 0.90), headline=not quick))
+            checks.append(Check(
+                f"anomaly AUC, multimodal, {s}", fmt_fixed(v, 3),
+                f"(the demo's own benchmark: {fmt_num(acfg.get('n_train'))} training, "
+                f"{fmt_num(acfg.get('n_test'))} held-out wearers; the acceptance benchmark "
+                "is on the conflict detection page)", None, headline=False))
     imp = r.get("impedance") or {}
     hil = r.get("hil") or {}
     modes = r.get("modes") or {}
