@@ -611,7 +611,12 @@ _renderer("primitives", "bench")(_bench_section(
     "One tick is an adaptive-oscillator step plus a DMP step, against a per-sample "
     "pure-Python implementation with an Euler-integrated DMP; the batch "
     "rollout decodes many weight matrices at once against cached steady responses. The tick "
-    "runs inside the 1 ms control period."))
+    "runs inside the 1 ms control period.",
+    lambda r: [Check(f"tick p99, {c.get('name')}",
+                     f"{fmt_num(c.get('value'))} {c.get('unit', '')}".strip(),
+                     "< 1000 us (the 1 kHz control period)",
+                     None if c.get("unit") != "us" else _le(c.get("value"), 1000.0))
+               for c in r.get("cases") or [] if c.get("metric") == "p99"]))
 
 _renderer("dynamics", "bench")(_bench_section(
     "Model evaluation time",
